@@ -1,0 +1,3 @@
+find_package(CLI11 CONFIG REQUIRED)
+add_executable(ooc_trace ooc_trace.cpp)
+target_link_libraries(ooc_trace PRIVATE ooc::ooc ooc_build_flags CLI11::CLI11)

@@ -1,0 +1,48 @@
+/// \file
+/// The one place that knows which compiler and back end a translation unit is built for:
+/// host/device macros, assertions and the library version. Algorithm code has no other
+/// `#ifdef`.
+#pragma once
+
+#include <cstdio>
+#include <cstdlib>
+
+#define OOC_VERSION_MAJOR 0
+#define OOC_VERSION_MINOR 1
+#define OOC_VERSION_PATCH 0
+
+#if defined(__CUDACC__)
+/// Marks a function callable from host and device code.
+#define OOC_HD __host__ __device__
+/// Marks a function callable from device code only.
+#define OOC_DEVICE __device__
+#else
+#define OOC_HD
+#define OOC_DEVICE
+#endif
+
+#if defined(_MSC_VER)
+#define OOC_FORCE_INLINE __forceinline
+#else
+/// Asks the compiler to inline a hot helper (phase bodies, paged reads).
+#define OOC_FORCE_INLINE inline __attribute__((always_inline))
+#endif
+
+/// Checks a precondition that, when broken, means a bug in ooc itself (never bad input:
+/// bad input raises an error with a message). Active in every build type, because a
+/// corrupted tree is worse than a slower one; cheap checks only.
+#define OOC_ASSERT(condition)                                                              \
+  do {                                                                                     \
+    if (!(condition)) {                                                                    \
+      std::fprintf(stderr, "ooc: internal error: %s (%s:%d)\n", #condition, __FILE__,     \
+                   __LINE__);                                                              \
+      std::abort();                                                                        \
+    }                                                                                      \
+  } while (false)
+
+namespace ooc {
+
+/// The library version as a single number, major * 10000 + minor * 100 + patch.
+inline constexpr int version = OOC_VERSION_MAJOR * 10000 + OOC_VERSION_MINOR * 100 + OOC_VERSION_PATCH;
+
+}  // namespace ooc

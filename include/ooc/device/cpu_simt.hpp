@@ -1,0 +1,270 @@
+/// \file
+/// The CPU SIMT emulation back end: runs the blocks of a grid in parallel with OpenMP and
+/// the threads of each block in barrier-separated phases, with real per-block shared
+/// storage. A debug mode runs every phase's threads in a shuffled order and poisons
+/// shared storage at the start of each block, which exposes races and uninitialised reads
+/// that an in-order loop hides.
+#pragma once
+
+#include <omp.h>
+
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <cstdlib>
+#include <cstring>
+#include <map>
+#include <memory>
+#include <new>
+#include <stdexcept>
+#include <string>
+
+#include "ooc/config.hpp"
+#include "ooc/device/kernel.hpp"
+
+namespace ooc {
+
+/// Options of the CPU SIMT back end.
+struct CpuSimtOptions {
+  int threads = 0;        ///< OpenMP threads that run blocks; 0 = the OpenMP default.
+  bool shuffle = false;   ///< Debug mode: shuffled thread order in each phase, poisoned shared storage.
+  std::uint64_t seed = 0x243F6A8885A308D3ull;  ///< Seed of the shuffled orders (debug mode).
+};
+
+/// Launch count and wall time of every kernel label, for statistics and logs.
+struct KernelStats {
+  std::uint64_t launches = 0;  ///< Number of launches with this label.
+  std::uint64_t blocks = 0;    ///< Blocks run, over all launches.
+  double seconds = 0.0;        ///< Wall time, over all launches.
+};
+
+namespace detail {
+/// SplitMix64: a counter-based generator, so a shuffled order depends only on its inputs.
+inline std::uint64_t splitmix64(std::uint64_t x) {
+  x += 0x9E3779B97F4A7C15ull;
+  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+  return x ^ (x >> 31);
+}
+
+template <class T>
+T atomic_cas_loop_min(T* address, T value) {
+  T old = __atomic_load_n(address, __ATOMIC_RELAXED);
+  while (value < old &&
+         !__atomic_compare_exchange_n(address, &old, value, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+  }
+  return old;
+}
+template <class T>
+T atomic_cas_loop_max(T* address, T value) {
+  T old = __atomic_load_n(address, __ATOMIC_RELAXED);
+  while (value > old &&
+         !__atomic_compare_exchange_n(address, &old, value, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+  }
+  return old;
+}
+}  // namespace detail
+
+/// The context a kernel sees on the CPU SIMT back end: one block of `BlockThreads`
+/// threads. `phase` runs a per-thread body for every thread of the block and then acts as
+/// the block barrier.
+template <std::uint32_t BlockThreads>
+class CpuBlock {
+ public:
+  /// Threads in this block (the kernel's `block_threads`).
+  static constexpr std::uint32_t threads = BlockThreads;
+
+  CpuBlock(std::uint32_t block_index, std::uint32_t grid_blocks, std::uint32_t* shuffle_order,
+           std::uint64_t shuffle_seed)
+      : index_(block_index), grid_blocks_(grid_blocks), order_(shuffle_order), seed_(shuffle_seed) {}
+
+  /// Index of this block in the grid (CUDA `blockIdx.x`).
+  std::uint32_t index() const { return index_; }
+  /// Blocks in the grid (CUDA `gridDim.x`).
+  std::uint32_t grid_blocks() const { return grid_blocks_; }
+  /// Index of thread `t` of this block in the whole grid.
+  std::uint64_t global_thread(std::uint32_t t) const {
+    return std::uint64_t(index_) * BlockThreads + t;
+  }
+  /// Threads in the whole grid.
+  std::uint64_t grid_threads() const { return std::uint64_t(grid_blocks_) * BlockThreads; }
+
+  /// Runs `body(t)` for every thread `t` of the block, then synchronises the block: every
+  /// write of this phase is visible to every thread in the next one.
+  template <class Body>
+  OOC_FORCE_INLINE void phase(Body&& body) {
+    if (order_ == nullptr) {
+      for (std::uint32_t t = 0; t < BlockThreads; ++t) body(t);
+    } else {
+      shuffle_order();
+      for (std::uint32_t k = 0; k < BlockThreads; ++k) body(order_[k]);
+    }
+  }
+
+  // Device-wide atomics on global memory (any block may touch the word at the same time).
+  /// Atomically adds `v` to `*p`; returns the old value.
+  template <class T>
+  T atomic_add(T* p, T v) const {
+    return __atomic_fetch_add(p, v, __ATOMIC_RELAXED);
+  }
+  /// Atomically ORs `v` into `*p`; returns the old value.
+  template <class T>
+  T atomic_or(T* p, T v) const {
+    return __atomic_fetch_or(p, v, __ATOMIC_RELAXED);
+  }
+  /// Atomically ANDs `v` into `*p`; returns the old value.
+  template <class T>
+  T atomic_and(T* p, T v) const {
+    return __atomic_fetch_and(p, v, __ATOMIC_RELAXED);
+  }
+  /// Atomically stores min(`*p`, `v`); returns the old value.
+  template <class T>
+  T atomic_min(T* p, T v) const {
+    return detail::atomic_cas_loop_min(p, v);
+  }
+  /// Atomically stores max(`*p`, `v`); returns the old value.
+  template <class T>
+  T atomic_max(T* p, T v) const {
+    return detail::atomic_cas_loop_max(p, v);
+  }
+  /// Atomically replaces `*p` by `desired` if it equals `expected`; returns the old value.
+  template <class T>
+  T atomic_cas(T* p, T expected, T desired) const {
+    __atomic_compare_exchange_n(p, &expected, desired, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED);
+    return expected;
+  }
+  /// Reads `*p` that other blocks may be writing atomically.
+  template <class T>
+  T atomic_load(const T* p) const {
+    return __atomic_load_n(p, __ATOMIC_RELAXED);
+  }
+
+  /// Adds `v` to a word of this block's shared storage; returns the old value. Only the
+  /// threads of this block touch it, and on the CPU they never run at the same time.
+  template <class T>
+  T block_atomic_add(T* p, T v) const {
+    T old = *p;
+    *p = old + v;
+    return old;
+  }
+
+ private:
+  void shuffle_order() {
+    std::uint64_t state = detail::splitmix64(seed_ ^ (std::uint64_t(index_) << 32) ^ phase_counter_++);
+    for (std::uint32_t t = 0; t < BlockThreads; ++t) order_[t] = t;
+    for (std::uint32_t t = BlockThreads - 1; t > 0; --t) {
+      state = detail::splitmix64(state);
+      std::uint32_t j = std::uint32_t(state % (t + 1));
+      std::uint32_t tmp = order_[t];
+      order_[t] = order_[j];
+      order_[j] = tmp;
+    }
+  }
+
+  std::uint32_t index_;
+  std::uint32_t grid_blocks_;
+  std::uint32_t* order_;
+  std::uint64_t seed_;
+  std::uint64_t phase_counter_ = 0;
+};
+
+/// The CPU SIMT device: launches kernels, owns the (host) allocations that stand for
+/// device memory, and copies between host and device memory. The memory layer's arena is
+/// the only caller of `allocate` and the copies, so that traffic is always counted.
+class CpuSimtDevice {
+ public:
+  /// Bytes of shared storage a block may declare; that of a CUDA SM with opt-in.
+  static constexpr std::size_t max_shared_bytes = 96 * 1024;
+  /// Most blocks in one launch (CUDA's `gridDim.x` limit).
+  static constexpr std::uint64_t max_grid_blocks = 0x7FFFFFFFull;
+  /// Alignment of every device allocation, as `cudaMalloc` gives.
+  static constexpr std::size_t allocation_alignment = 256;
+
+  explicit CpuSimtDevice(CpuSimtOptions options = {}) : options_(options) {}
+
+  /// The options this device was made with.
+  const CpuSimtOptions& options() const { return options_; }
+  /// OpenMP threads that run blocks.
+  int worker_threads() const { return options_.threads > 0 ? options_.threads : omp_get_max_threads(); }
+  /// A short description for logs and statistics.
+  std::string name() const {
+    return "cpu-simt (" + std::to_string(worker_threads()) + " threads" +
+           (options_.shuffle ? ", shuffled" : "") + ")";
+  }
+
+  /// Runs `kernel` over `grid_blocks` blocks of `Kernel::block_threads` threads. `label`
+  /// names the launch in the statistics.
+  template <class Kernel>
+  void launch(const char* label, std::uint64_t grid_blocks, const Kernel& kernel) {
+    constexpr std::uint32_t block_threads = Kernel::block_threads;
+    using Shared = shared_storage_t<Kernel>;
+    static_assert(block_threads > 0 && block_threads <= 1024, "a block has 1 to 1024 threads");
+    static_assert(sizeof(Shared) <= max_shared_bytes, "shared storage exceeds the per-block limit");
+    static_assert(std::is_trivially_default_constructible_v<Shared> && std::is_trivially_destructible_v<Shared>,
+                  "shared storage is plain data, uninitialised at block start as on a GPU");
+    if (grid_blocks > max_grid_blocks)
+      throw std::length_error(std::string("ooc: launch '") + label + "' asks for " + std::to_string(grid_blocks) +
+                              " blocks, more than a grid holds");
+    auto start = std::chrono::steady_clock::now();
+    const std::int64_t blocks = std::int64_t(grid_blocks);
+    const bool shuffle = options_.shuffle;
+    const std::uint64_t seed = options_.seed ^ detail::splitmix64(launch_counter_++);
+    if (blocks > 0) {
+#pragma omp parallel num_threads(worker_threads())
+      {
+        // One shared-storage instance and one order buffer per worker, reused by its blocks.
+        void* raw = ::operator new(sizeof(Shared) > 0 ? sizeof(Shared) : 1, std::align_val_t(64));
+        Shared* shared = static_cast<Shared*>(raw);
+        std::uint32_t order[block_threads];
+#pragma omp for schedule(static)
+        for (std::int64_t b = 0; b < blocks; ++b) {
+          if (shuffle) std::memset(static_cast<void*>(shared), 0xA5, sizeof(Shared));
+          CpuBlock<block_threads> block(std::uint32_t(b), std::uint32_t(blocks), shuffle ? order : nullptr, seed);
+          kernel(block, *shared);
+        }
+        ::operator delete(raw, std::align_val_t(64));
+      }
+    }
+    KernelStats& stats = stats_[label];
+    stats.launches += 1;
+    stats.blocks += grid_blocks;
+    stats.seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  }
+
+  /// Allocates `bytes` of device memory (uninitialised). Only the arena calls this.
+  void* allocate(std::size_t bytes) {
+    std::size_t rounded = (bytes + allocation_alignment - 1) / allocation_alignment * allocation_alignment;
+    void* p = std::aligned_alloc(allocation_alignment, rounded > 0 ? rounded : allocation_alignment);
+    if (p == nullptr) throw std::bad_alloc();
+    if (options_.shuffle) std::memset(p, 0xA5, rounded);
+    return p;
+  }
+  /// Frees memory from `allocate`.
+  void deallocate(void* p) { std::free(p); }
+  /// Copies `bytes` from host memory to device memory.
+  void copy_to_device(void* device_dst, const void* host_src, std::size_t bytes) {
+    if (bytes > 0) std::memcpy(device_dst, host_src, bytes);
+  }
+  /// Copies `bytes` from device memory to host memory.
+  void copy_to_host(void* host_dst, const void* device_src, std::size_t bytes) {
+    if (bytes > 0) std::memcpy(host_dst, device_src, bytes);
+  }
+  /// Copies `bytes` within device memory.
+  void copy_on_device(void* device_dst, const void* device_src, std::size_t bytes) {
+    if (bytes > 0) std::memmove(device_dst, device_src, bytes);
+  }
+  /// Waits until every launch and copy has finished (launches are synchronous here).
+  void synchronize() {}
+
+  /// Launch counts and times by label.
+  const std::map<std::string, KernelStats>& kernel_stats() const { return stats_; }
+  /// Forgets the launch statistics.
+  void reset_kernel_stats() { stats_.clear(); }
+
+ private:
+  CpuSimtOptions options_;
+  std::map<std::string, KernelStats> stats_;
+  std::uint64_t launch_counter_ = 0;
+};
+
+}  // namespace ooc

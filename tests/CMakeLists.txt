@@ -1,0 +1,36 @@
+find_package(doctest CONFIG REQUIRED)
+
+# One doctest binary over every tests/test_*.cpp; each test source runs on every back end
+# through tests/backends.hpp.
+file(GLOB OOC_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
+add_executable(ooc_tests main.cpp ${OOC_TEST_SOURCES})
+target_link_libraries(ooc_tests PRIVATE ooc::ooc ooc_build_flags doctest::doctest)
+target_include_directories(ooc_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(ooc_tests PRIVATE OOC_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                             OOC_MODELS_DIR="${PROJECT_SOURCE_DIR}/../shared/models")
+
+add_test(NAME ooc_tests COMMAND ooc_tests)
+# The same suite once more in the debug mode of the CPU SIMT back end: every phase runs its
+# threads in a shuffled order, shared storage starts poisoned.
+add_test(NAME ooc_tests_shuffled COMMAND ooc_tests)
+set_tests_properties(ooc_tests_shuffled PROPERTIES ENVIRONMENT "OOC_TEST_SHUFFLE=1")
+
+# Every public header compiles on its own: one translation unit per header.
+file(GLOB_RECURSE OOC_PUBLIC_HEADERS CONFIGURE_DEPENDS RELATIVE ${PROJECT_SOURCE_DIR}/include
+     ${PROJECT_SOURCE_DIR}/include/ooc/*.hpp)
+set(OOC_HEADER_TUS)
+foreach(header ${OOC_PUBLIC_HEADERS})
+  string(MAKE_C_IDENTIFIER ${header} id)
+  set(tu ${CMAKE_CURRENT_BINARY_DIR}/header_check/${id}.cpp)
+  file(CONFIGURE OUTPUT ${tu} CONTENT "#include \"${header}\"\n#include \"${header}\"\n")
+  list(APPEND OOC_HEADER_TUS ${tu})
+endforeach()
+add_library(ooc_header_check OBJECT ${OOC_HEADER_TUS})
+target_link_libraries(ooc_header_check PRIVATE ooc::ooc ooc_build_flags)
+add_dependencies(ooc_tests ooc_header_check)
+
+# An outside project finds the installed package and links ooc::ooc.
+add_test(NAME install_consumer
+         COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR} -DBINARY_DIR=${PROJECT_BINARY_DIR}
+                 -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/install_consumer
+                 -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake)
