@@ -1,0 +1,152 @@
+// The bounded device arena (ooc/memory/arena.hpp) and the page table's bit layout and
+// host/device sync (ooc/memory/page_table.hpp).
+#include <doctest/doctest.h>
+
+#include "backends.hpp"
+
+#include <ooc/memory/arena.hpp>
+#include <ooc/memory/page_table.hpp>
+
+#include <algorithm>
+#include <cstdint>
+#include <random>
+#include <string>
+#include <utility>
+#include <vector>
+
+TEST_CASE("page table entries have the bit layout of Figure 1") {
+  namespace pe = ooc::page_entry;
+  static_assert(pe::in_core_bit == 0x80000000u);
+  static_assert(pe::requested_bit == 0x40000000u);
+  static_assert(pe::modified_bit == 0x20000000u);
+  static_assert(pe::slot_mask == 0x1FFFFFFFu);
+  static_assert(pe::max_slots == (1ull << 29));
+  static_assert(pe::resident(5) == 0x80000005u);
+  static_assert(pe::in_core(pe::resident(0)) && !pe::requested(pe::resident(0)) && !pe::modified(pe::resident(0)));
+  static_assert(!pe::in_core(pe::absent));
+  for (std::uint32_t slot : {0u, 1u, 12345u, pe::slot_mask}) {
+    const std::uint32_t e = pe::resident(slot) | pe::requested_bit | pe::modified_bit;
+    CHECK(e == (0xE0000000u | slot));
+    CHECK(pe::slot(e) == slot);
+    CHECK(pe::in_core(e));
+    CHECK(pe::requested(e));
+    CHECK(pe::modified(e));
+    CHECK(!pe::in_core(pe::requested_bit | slot));
+    CHECK(!pe::modified(pe::requested_bit | pe::in_core_bit | slot));
+  }
+}
+
+TEST_CASE("arena: overflow errors say requested, free and capacity bytes") {
+  auto device = ooc_test::make_device(1);
+  ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 4096);
+  auto a = arena.allocate<std::uint32_t>(256, "a");  // 1024 bytes
+  CHECK(arena.used() == 1024);
+  try {
+    arena.allocate<std::uint8_t>(3500, "too_big");
+    FAIL("no overflow");
+  } catch (const ooc::ArenaOverflow& e) {
+    const std::string m = e.what();
+    CHECK(m.find("'too_big'") != std::string::npos);
+    CHECK(m.find("requested 3500 bytes") != std::string::npos);
+    CHECK(m.find("free 3072 bytes") != std::string::npos);
+    CHECK(m.find("capacity 4096 bytes") != std::string::npos);
+    CHECK(e.requested() == 3500);
+    CHECK(e.free_bytes() == 3072);
+    CHECK(e.capacity() == 4096);
+  }
+  // Sizes that would overflow the rounding fail cleanly too.
+  CHECK_THROWS_AS(arena.allocate_bytes(~std::uint64_t(0)), ooc::ArenaOverflow);
+  CHECK_THROWS_AS(arena.allocate<std::uint64_t>(~std::uint64_t(0) / 4), ooc::ArenaOverflow);
+  arena.free(a);
+  CHECK(arena.used() == 0);
+  CHECK(arena.peak() == 1024);
+  auto all = arena.allocate<std::uint8_t>(4096, "all");
+  CHECK(arena.free_bytes() == 0);
+  CHECK_THROWS_AS(arena.allocate<std::uint8_t>(1), ooc::ArenaOverflow);
+  arena.free(all);
+  ooc::DeviceArena<ooc::CpuSimtDevice> empty(device, 0);
+  CHECK_THROWS_AS(empty.allocate<std::uint8_t>(1), ooc::ArenaOverflow);
+}
+
+TEST_CASE("arena: random allocations never overlap nor exceed the capacity; frees coalesce") {
+  auto device = ooc_test::make_device(1);
+  const std::uint64_t capacity = 64 * 1024;
+  ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, capacity);
+  std::mt19937_64 rng(7);
+  std::vector<ooc::DeviceSpan<std::uint8_t>> live;
+  std::uint64_t oracle_used = 0, oracle_peak = 0;
+  const auto* base = arena.allocate<std::uint8_t>(1).data;  // the arena's start
+  arena.free_bytes(const_cast<std::uint8_t*>(base));
+  for (int step = 0; step < 3000; ++step) {
+    if (!live.empty() && rng() % 2 == 0) {
+      const std::size_t k = rng() % live.size();
+      oracle_used -= (live[k].size + 255) / 256 * 256;
+      arena.free(live[k]);
+      live.erase(live.begin() + std::ptrdiff_t(k));
+    } else {
+      const std::uint64_t bytes = 1 + rng() % 6000;
+      try {
+        live.push_back(arena.allocate<std::uint8_t>(bytes));
+        oracle_used += (bytes + 255) / 256 * 256;
+        oracle_peak = std::max(oracle_peak, oracle_used);
+      } catch (const ooc::ArenaOverflow& e) {
+        CHECK(e.requested() == bytes);
+        CHECK(arena.largest_free_block() < (bytes + 255) / 256 * 256);  // first fit found nothing
+      }
+    }
+    REQUIRE(arena.used() == oracle_used);
+    REQUIRE(arena.used() <= capacity);
+    // Intervals are inside the capacity, aligned and disjoint.
+    std::vector<std::pair<std::uint64_t, std::uint64_t>> spans;
+    for (auto s : live) spans.push_back({std::uint64_t(s.data - base), s.size});
+    std::sort(spans.begin(), spans.end());
+    for (std::size_t i = 0; i < spans.size(); ++i) {
+      REQUIRE(spans[i].first % 256 == 0);
+      REQUIRE(spans[i].first + spans[i].second <= capacity);
+      if (i > 0) REQUIRE(spans[i - 1].first + spans[i - 1].second <= spans[i].first);
+    }
+  }
+  CHECK(arena.peak() == oracle_peak);
+  for (auto s : live) arena.free(s);
+  CHECK(arena.used() == 0);
+  CHECK(arena.largest_free_block() == capacity);  // every free coalesced
+  CHECK(arena.allocations() == 0);
+}
+
+TEST_CASE("arena: uploads and downloads copy and count every byte and transfer") {
+  auto device = ooc_test::make_device(1);
+  ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 1 << 16);
+  std::vector<std::uint64_t> host(1000), back(1000, 0);
+  for (std::size_t i = 0; i < host.size(); ++i) host[i] = i * 0x9E3779B97F4A7C15ull;
+  auto span = arena.allocate<std::uint64_t>(1000, "data");
+  arena.upload(span, host.data(), "up");
+  arena.download(back.data() + 10, span, 10, 90, "down");
+  arena.download(back.data(), span, 0, 10, "down");
+  arena.upload(span, 0, host.data(), 0, "up");  // empty copies are not transfers
+  CHECK(std::equal(back.begin(), back.begin() + 100, host.begin()));
+  CHECK(arena.traffic().total().to_device.bytes == 8000);
+  CHECK(arena.traffic().total().to_device.transfers == 1);
+  CHECK(arena.traffic().total().to_host.bytes == 800);
+  CHECK(arena.traffic().total().to_host.transfers == 2);
+  CHECK(arena.traffic().label("down").to_host.bytes == 800);
+  arena.free(span);
+}
+
+TEST_CASE("page table: host and device copies sync through the arena, counted") {
+  auto device = ooc_test::make_device(1);
+  ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 1 << 16);
+  ooc::PageTable<ooc::CpuSimtDevice> table(arena, 100, 7, "t");
+  CHECK(table.pages() == 100);
+  CHECK(table.slots() == 7);
+  for (auto p : table.slot_pages()) CHECK(p == -1);
+  for (std::uint32_t i = 0; i < 100; ++i) table.entries()[i] = i % 3 == 0 ? ooc::page_entry::resident(i % 7) : 0;
+  table.upload("t.up");
+  auto expected = table.entries();
+  table.clear();
+  CHECK(table.entries()[0] == ooc::page_entry::absent);
+  table.download("t.down");
+  CHECK(table.entries() == expected);
+  CHECK(arena.traffic().total().to_device.bytes == 400);
+  CHECK(arena.traffic().total().to_host.bytes == 400);
+  CHECK(arena.used() == 512);  // 400 bytes rounded to the alignment
+}
