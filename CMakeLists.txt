@@ -20,6 +20,7 @@ include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 find_package(OpenMP REQUIRED)
 find_package(glm CONFIG REQUIRED)
+find_package(tinyobjloader CONFIG REQUIRED)
 
 # The library: headers only.
 add_library(ooc INTERFACE)
@@ -28,10 +29,16 @@ target_include_directories(ooc INTERFACE
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_compile_features(ooc INTERFACE cxx_std_17)
-target_link_libraries(ooc INTERFACE OpenMP::OpenMP_CXX glm::glm)
+target_link_libraries(ooc INTERFACE OpenMP::OpenMP_CXX glm::glm tinyobjloader::tinyobjloader)
+# Where built-in scenes find their shipped models (data/): the source tree in a build,
+# share/ooc once installed.
+target_compile_definitions(ooc INTERFACE
+  $<BUILD_INTERFACE:OOC_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/data">
+  $<INSTALL_INTERFACE:OOC_DATA_DIR="$<INSTALL_PREFIX>/${CMAKE_INSTALL_DATADIR}/ooc">)
 
 install(TARGETS ooc EXPORT oocTargets)
 install(DIRECTORY include/ooc DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(FILES data/stanford-bunny.obj data/README.md DESTINATION ${CMAKE_INSTALL_DATADIR}/ooc)
 install(EXPORT oocTargets NAMESPACE ooc:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/ooc)
 configure_package_config_file(cmake/oocConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/oocConfig.cmake
