@@ -55,11 +55,13 @@ void check_polygon_tiling(const std::vector<std::pair<double, double>>& poly) {
     polygon += double(a.x) * b.y - double(b.x) * a.y;
   }
   double sum = 0;
+  std::uint64_t folded = 0;  // triangles against the polygon's orientation
   for (std::uint64_t t = 0; t < v.triangle_count; ++t) {
     double a = area2(v.corner(t, 0), v.corner(t, 1), v.corner(t, 2));
-    CHECK(a * polygon >= 0);  // same orientation: no folded triangle
+    folded += a * polygon < 0 ? 1 : 0;
     sum += std::fabs(a);
   }
+  CHECK(folded == 0);
   CHECK(sum == doctest::Approx(std::fabs(polygon)).epsilon(1e-9));
 }
 
@@ -136,7 +138,9 @@ TEST_CASE("obj: non-finite and unreadable vertices are skipped, and so are faces
   std::vector<std::uint64_t> idx;
   for (std::uint64_t i = 0; i < 9; ++i) idx.push_back(s.scene.index_of(ooc::SceneArray::indices, i));
   CHECK(idx == std::vector<std::uint64_t>{0, 1, 2, 1, 2, 3, 3, 2, 1});
-  for (float f : ooc_test::triangle_corners(s.scene)) CHECK(std::isfinite(f));
+  std::size_t non_finite = 0;
+  for (float f : ooc_test::triangle_corners(s.scene)) non_finite += std::isfinite(f) ? 0 : 1;
+  CHECK(non_finite == 0);
 }
 
 TEST_CASE("obj: zero, out-of-range and too-short faces are skipped and counted, with the line") {

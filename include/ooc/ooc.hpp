@@ -5,3 +5,4 @@
 #include "ooc/config.hpp"
 #include "ooc/device.hpp"
 #include "ooc/memory.hpp"
+#include "ooc/scene.hpp"
