@@ -3,6 +3,8 @@
 /// and the centroid bounds the Morton codes quantize against. Plain data, usable in kernels.
 #pragma once
 
+#include <cmath>
+
 #include "ooc/config.hpp"
 
 namespace ooc {
@@ -17,10 +19,11 @@ struct Vec3f {
   OOC_HD float operator[](int axis) const { return axis == 0 ? x : (axis == 1 ? y : z); }
 };
 
-/// Smaller of two floats; with finite inputs the result does not depend on argument order.
-OOC_HD inline float min_f(float a, float b) { return b < a ? b : a; }
-/// Larger of two floats; with finite inputs the result does not depend on argument order.
-OOC_HD inline float max_f(float a, float b) { return a < b ? b : a; }
+/// Smaller of two floats; -0 counts as below +0, so for non-NaN inputs the result (to the
+/// bit) does not depend on argument order, and parallel reductions are exact.
+OOC_HD inline float min_f(float a, float b) { return (b < a || (b == a && std::signbit(b))) ? b : a; }
+/// Larger of two floats; +0 counts as above -0 (see `min_f`).
+OOC_HD inline float max_f(float a, float b) { return (a < b || (a == b && std::signbit(a))) ? b : a; }
 
 /// An axis-aligned box; `lo > hi` on some axis means empty (see `Aabb::empty`).
 struct Aabb {

@@ -1,0 +1,78 @@
+/// \file
+/// 60-bit Morton codes (20 bits per axis) of triangle centroids against the centroid
+/// bounds, as HLBVH sorts them (§5, [PL10]). Quantization is robust: it runs in double so
+/// that extents near 2 * FLT_MAX do not overflow, an axis with zero extent quantizes to 0,
+/// and every value is clamped into [0, 2^20 - 1] (NaN to 0), so a code is always < 2^60.
+#pragma once
+
+#include <cstdint>
+
+#include "ooc/config.hpp"
+#include "ooc/scene/aabb.hpp"
+
+namespace ooc {
+
+/// Bits of a Morton code per axis.
+inline constexpr std::uint32_t morton_bits_per_axis = 20;
+/// Cells per axis (2^20).
+inline constexpr std::uint32_t morton_cells = 1u << morton_bits_per_axis;
+
+/// Maps centroids to integer cells: cell = floor((c - lo) * cells / (hi - lo)), clamped.
+/// Plain data, passed to kernels by value.
+struct MortonQuantizer {
+  double lo[3];     ///< Centroid bounds' smallest corner.
+  double scale[3];  ///< cells / extent, or 0 for an axis with zero extent.
+
+  /// The quantizer of `centroid_bounds` (an empty box quantizes everything to cell 0).
+  OOC_HD static MortonQuantizer of(const Aabb& centroid_bounds) {
+    MortonQuantizer q;
+    for (int a = 0; a < 3; ++a) {
+      double lo = centroid_bounds.lo[a], hi = centroid_bounds.hi[a];
+      double extent = hi - lo;  // exact enough in double, never overflows for floats
+      q.lo[a] = lo;
+      q.scale[a] = (extent > 0.0 && extent < 1e300) ? double(morton_cells) / extent : 0.0;
+      if (!(lo == lo)) q.lo[a] = 0.0;  // NaN bounds: everything to cell 0
+    }
+    return q;
+  }
+  /// Cell of coordinate `c` on `axis`, in [0, 2^20 - 1].
+  OOC_HD std::uint32_t cell(float c, int axis) const {
+    double t = (double(c) - lo[axis]) * scale[axis];
+    if (!(t > 0.0)) return 0;  // below, on the lower bound, or NaN
+    if (t >= double(morton_cells - 1)) return morton_cells - 1;
+    return std::uint32_t(t);
+  }
+};
+
+/// Spreads the low 20 bits of `v` so that bit i moves to bit 3i.
+OOC_HD inline std::uint64_t morton_spread20(std::uint32_t v) {
+  std::uint64_t x = v & 0xFFFFFu;
+  x = (x | (x << 32)) & 0x001F00000000FFFFull;
+  x = (x | (x << 16)) & 0x001F0000FF0000FFull;
+  x = (x | (x << 8)) & 0x100F00F00F00F00Full;
+  x = (x | (x << 4)) & 0x10C30C30C30C30C3ull;
+  x = (x | (x << 2)) & 0x1249249249249249ull;
+  return x;
+}
+
+/// The 60-bit Morton code of cells (x, y, z): x holds the most significant bit of each triple.
+OOC_HD inline std::uint64_t morton60_of_cells(std::uint32_t x, std::uint32_t y, std::uint32_t z) {
+  return (morton_spread20(x) << 2) | (morton_spread20(y) << 1) | morton_spread20(z);
+}
+
+/// The 60-bit Morton code of centroid `c`.
+OOC_HD inline std::uint64_t morton60(const Vec3f& c, const MortonQuantizer& q) {
+  return morton60_of_cells(q.cell(c.x, 0), q.cell(c.y, 1), q.cell(c.z, 2));
+}
+
+/// Scalar reference for tests: the same quantization, interleaved one bit at a time.
+inline std::uint64_t morton60_reference(const Vec3f& c, const Aabb& centroid_bounds) {
+  MortonQuantizer q = MortonQuantizer::of(centroid_bounds);
+  std::uint32_t cells[3] = {q.cell(c.x, 0), q.cell(c.y, 1), q.cell(c.z, 2)};
+  std::uint64_t code = 0;
+  for (int bit = int(morton_bits_per_axis) - 1; bit >= 0; --bit)
+    for (int a = 0; a < 3; ++a) code = (code << 1) | ((cells[a] >> bit) & 1u);
+  return code;
+}
+
+}  // namespace ooc

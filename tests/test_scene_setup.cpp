@@ -1,0 +1,186 @@
+// The setup stage: bounds, boxes, centroids and 60-bit Morton codes computed on the device
+// bucket by bucket equal a plain serial loop with the scalar reference Morton function,
+// bit for bit, for every device option, bucket size and arena capacity; extreme inputs
+// give clamped codes, never NaN or overflow.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+#include <ooc/memory.hpp>
+
+#include "backends.hpp"
+#include "scene_test_util.hpp"
+
+namespace {
+
+struct Setup {
+  ooc::SetupResult result;
+  std::vector<ooc::Aabb> boxes;
+  std::vector<ooc::Vec3f> centroids;
+  std::vector<std::uint64_t> codes;
+  ooc::TrafficCounts traffic;
+};
+
+template <class Device>
+Setup run_setup(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket) {
+  ooc::DeviceArena<Device> arena(device, arena_bytes);
+  Setup s;
+  s.boxes.resize(scene.triangle_count());
+  s.centroids.resize(scene.triangle_count());
+  s.codes.resize(scene.triangle_count());
+  ooc::SetupConfig config;
+  config.bucket_triangles = bucket;
+  s.result = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{s.boxes.data(), s.centroids.data(), s.codes.data()},
+                                      config);
+  s.traffic = arena.traffic().total();
+  CHECK(arena.used() == 0);
+  CHECK(arena.peak() <= arena_bytes);
+  return s;
+}
+
+bool same_bits(const void* a, const void* b, std::size_t n) { return std::memcmp(a, b, n) == 0; }
+
+// The serial oracle: boxes from the corners, centroids as box centres, bounds by loops,
+// codes by the bit-by-bit reference.
+void check_against_serial(const ooc::Scene& scene, const Setup& s) {
+  const ooc::TriangleView view = scene.view();
+  ooc::Aabb bounds = ooc::Aabb::empty(), cbounds = ooc::Aabb::empty();
+  std::vector<ooc::Vec3f> centroids;
+  std::uint64_t box_mismatch = 0, code_mismatch = 0, out_of_range = 0;
+  for (std::uint64_t t = 0; t < view.triangle_count; ++t) {
+    ooc::Aabb box = ooc::Aabb::empty();
+    for (std::uint32_t c = 0; c < 3; ++c) box.grow(view.corner(t, c));
+    bounds.grow(box);
+    ooc::Vec3f centre{0.5f * box.lo.x + 0.5f * box.hi.x, 0.5f * box.lo.y + 0.5f * box.hi.y,
+                      0.5f * box.lo.z + 0.5f * box.hi.z};
+    cbounds.grow(centre);
+    centroids.push_back(centre);
+    box_mismatch += (same_bits(&box, &s.boxes[t], sizeof box) && same_bits(&centre, &s.centroids[t], sizeof centre)) ? 0 : 1;
+  }
+  CHECK(box_mismatch == 0);
+  CHECK(same_bits(&bounds, &s.result.bounds, sizeof bounds));
+  CHECK(same_bits(&cbounds, &s.result.centroid_bounds, sizeof cbounds));
+  CHECK(s.result.bounds == scene.bounds());
+  for (std::uint64_t t = 0; t < view.triangle_count; ++t) {
+    code_mismatch += ooc::morton60_reference(centroids[t], cbounds) == s.codes[t] ? 0 : 1;
+    out_of_range += s.codes[t] >> 60;
+  }
+  CHECK(code_mismatch == 0);
+  CHECK(out_of_range == 0);
+}
+
+}  // namespace
+
+TEST_CASE("morton: the fast code equals the bit-by-bit reference, and quantization is clamped") {
+  // Spread against a bit loop on every single bit and on random cells.
+  for (std::uint32_t bit = 0; bit < 20; ++bit) CHECK(ooc::morton_spread20(1u << bit) == (std::uint64_t(1) << (3 * bit)));
+  CHECK(ooc::morton_spread20(0xFFFFFFFFu) == 0x0249249249249249ull);  // only the low 20 bits count
+  CHECK(ooc::morton60_of_cells(0xFFFFF, 0xFFFFF, 0xFFFFF) == (std::uint64_t(1) << 60) - 1);
+  CHECK(ooc::morton60_of_cells(1, 0, 0) == 4);
+  CHECK(ooc::morton60_of_cells(0, 1, 0) == 2);
+  CHECK(ooc::morton60_of_cells(0, 0, 1) == 1);
+  const ooc::Aabb unit{{0, 0, 0}, {1, 1, 1}};
+  const ooc::MortonQuantizer q = ooc::MortonQuantizer::of(unit);
+  std::uint64_t mismatch = 0;
+  for (std::uint64_t i = 0; i < 20000; ++i) {
+    ooc::Vec3f c{ooc::detail::procedural_u01(1, i, 0), ooc::detail::procedural_u01(1, i, 1),
+                 ooc::detail::procedural_u01(1, i, 2)};
+    mismatch += ooc::morton60(c, q) == ooc::morton60_reference(c, unit) ? 0 : 1;
+  }
+  CHECK(mismatch == 0);
+  // Exact cells on the unit box: lo -> 0, hi -> the last cell, 0.5 -> the middle.
+  CHECK(q.cell(0.0f, 0) == 0);
+  CHECK(q.cell(1.0f, 0) == ooc::morton_cells - 1);
+  CHECK(q.cell(0.5f, 0) == ooc::morton_cells / 2);
+  CHECK(q.cell(-5.0f, 1) == 0);                           // below: clamped
+  CHECK(q.cell(7.0f, 1) == ooc::morton_cells - 1);        // above: clamped
+  CHECK(q.cell(std::numeric_limits<float>::quiet_NaN(), 2) == 0);
+  // Zero extent: every centroid in cell 0 on that axis.
+  const ooc::MortonQuantizer flat = ooc::MortonQuantizer::of(ooc::Aabb{{0, 0, 3}, {1, 1, 3}});
+  CHECK(flat.scale[2] == 0.0);
+  CHECK(flat.cell(3.0f, 2) == 0);
+  // All centroids equal: code 0.
+  const ooc::Aabb point{{2, 2, 2}, {2, 2, 2}};
+  CHECK(ooc::morton60_reference({2, 2, 2}, point) == 0);
+  // The widest float range: no overflow (the extent exceeds FLT_MAX), monotone, in range.
+  const float big = std::numeric_limits<float>::max();
+  const ooc::Aabb huge{{-big, -big, -big}, {big, big, big}};
+  const ooc::MortonQuantizer h = ooc::MortonQuantizer::of(huge);
+  CHECK(h.cell(-big, 0) == 0);
+  CHECK(h.cell(big, 0) == ooc::morton_cells - 1);
+  CHECK(h.cell(0.0f, 0) == ooc::morton_cells / 2);
+  CHECK(h.cell(1e38f, 0) > h.cell(0.0f, 0));
+  CHECK(ooc::morton60({big, big, big}, h) == (std::uint64_t(1) << 60) - 1);
+  // Tiny extents near the smallest floats.
+  const ooc::Aabb tiny{{1e-45f, 0, 0}, {1e-38f, 1e-38f, 1e-38f}};
+  const ooc::MortonQuantizer t = ooc::MortonQuantizer::of(tiny);
+  CHECK(t.cell(1e-38f, 0) == ooc::morton_cells - 1);
+  CHECK(t.cell(1e-45f, 0) == 0);
+}
+
+TEST_CASE("setup: float order keys sort like the floats") {
+  const float values[] = {-std::numeric_limits<float>::max(), -1e38f, -1.0f, -1e-45f, -0.0f, 0.0f, 1e-45f, 1.0f,
+                          1e38f, std::numeric_limits<float>::max()};
+  for (std::size_t i = 0; i + 1 < sizeof values / sizeof values[0]; ++i) {
+    CHECK(ooc::float_order_key(values[i]) < ooc::float_order_key(values[i + 1]));
+    float back = ooc::float_from_order_key(ooc::float_order_key(values[i]));
+    CHECK(same_bits(&back, &values[i], 4));
+  }
+}
+
+TEST_CASE("setup: device results equal the serial oracle, for every device, bucket and arena") {
+  const char* specs[] = {"builtin:soup:triangles=3000:seed=4", "builtin:identical:triangles=600",
+                         "builtin:coplanar:triangles=777", "builtin:far:triangles=1000"};
+  for (const char* spec : specs) {
+    CAPTURE(spec);
+    ooc::Scene scene = ooc::make_procedural_scene(spec);
+    const std::uint64_t n = scene.triangle_count();
+    const std::uint64_t everything = ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(n) + 4096;
+    ooc::CpuSimtDevice reference_device = ooc_test::make_device();
+    Setup reference = run_setup(reference_device, scene, everything, 0);
+    CHECK(reference.result.buckets == 1);
+    check_against_serial(scene, reference);
+    for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
+      ooc::CpuSimtDevice device(options);
+      for (std::uint64_t bucket : {std::uint64_t(1), std::uint64_t(255), std::uint64_t(257), std::uint64_t(0)}) {
+        if (bucket == 1 && n > 700) continue;  // keep the suite fast
+        CAPTURE(bucket);
+        // Bucket 0 takes what the arena holds: 1/16 of everything.
+        Setup s = run_setup(device, scene, bucket == 0 ? everything / 16 : everything, bucket);
+        if (bucket == 0) CHECK(s.result.buckets > 1);
+        CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
+        CHECK(same_bits(s.boxes.data(), reference.boxes.data(), n * sizeof(ooc::Aabb)));
+        CHECK(same_bits(s.centroids.data(), reference.centroids.data(), n * sizeof(ooc::Vec3f)));
+        CHECK(same_bits(&s.result.centroid_bounds, &reference.result.centroid_bounds, sizeof(ooc::Aabb)));
+        if (s.result.buckets > 1) CHECK(s.traffic.to_device.transfers > reference.traffic.to_device.transfers);
+      }
+    }
+  }
+}
+
+TEST_CASE("setup: extreme scenes give codes in range, and an arena too small is an error") {
+  ooc_test::TempDir dir;
+  // Coordinates at both ends of the float range, signed zeros, subnormals, and a mesh offset by 1e7.
+  const std::string text =
+      "v -3.4028234e38 0 0\nv 3.4028234e38 1 0\nv 0 -3.4028234e38 3.4028234e38\n"
+      "v -0 0 -0\nv 0 -0 0\nv 1e-45 -1e-45 1e-38\n"
+      "v 10000000 10000000 10000000\nv 10000001 10000000 10000000\nv 10000000 10000001 10000000\n"
+      "f 1 2 3\nf 4 5 6\nf 7 8 9\nf 4 4 4\nf 1 1 1\n";
+  ooc::Scene scene = ooc::load_obj(dir.write("extreme.obj", text)).scene;
+  ooc::CpuSimtDevice device = ooc_test::make_device();
+  Setup s = run_setup(device, scene, 1 << 20, 0);
+  check_against_serial(scene, s);
+  for (const ooc::Aabb& b : s.boxes)
+    for (int a = 0; a < 3; ++a) CHECK((std::isfinite(b.lo[a]) && std::isfinite(b.hi[a])));
+  CHECK(s.result.centroid_bounds.lo.x == -std::numeric_limits<float>::max());  // f 1 1 1
+  Setup one = run_setup(device, scene, 1 << 20, 1);
+  CHECK(same_bits(one.codes.data(), s.codes.data(), s.codes.size() * 8));
+  // One triangle does not fit in 256 bytes: the arena says so.
+  ooc::DeviceArena<ooc::CpuSimtDevice> small(device, 256);
+  std::vector<std::uint64_t> codes(scene.triangle_count());
+  CHECK_THROWS_AS(ooc::compute_scene_setup(small, scene, ooc::SetupOutputs{nullptr, nullptr, codes.data()}),
+                  ooc::ArenaOverflow);
+}
