@@ -154,7 +154,7 @@ TEST_CASE("paged gather over an array 100x the arena equals the in-core result")
       CHECK(paged.peak <= s.capacity);
     }
   }
-  CHECK(oracle.size() == small.threads);
+  CHECK(run_gather(small, {}, device).out == oracle);
 }
 
 TEST_CASE("eviction policies: identical results, different traffic") {
@@ -342,6 +342,8 @@ struct SumRun {
 
 SumRun run_sum(const std::vector<std::uint32_t>& wants, std::uint32_t k, std::uint64_t threads, std::uint64_t slots,
                bool all_at_once, ooc::PagingConfig config = {}, std::uint64_t src_pages = 4) {
+  // A broken progress guarantee shows as the round cap, fast, instead of a long loop.
+  config.max_rounds = 2000;
   auto device = ooc_test::make_device();
   const std::uint32_t page = 4;
   std::vector<std::uint32_t> src(src_pages * page);
@@ -376,7 +378,11 @@ TEST_CASE("progress: the livelock case completes through focus rounds") {
   }
   ooc::PagingConfig paper;
   auto r = run_sum(wants, 2, 2, 2, true, paper);
-  CHECK(r.stats.focus_rounds >= 1);  // the paper's policy alone would evict forever here
+  CHECK(r.stats.focus_rounds >= 1);
+  // Without focus rounds the paper's policy evicts the other thread's pages forever.
+  ooc::PagingConfig no_focus;
+  no_focus.focus_rounds = false;
+  CHECK_THROWS_WITH_AS(run_sum(wants, 2, 2, 2, true, no_focus), doctest::Contains("max_rounds"), ooc::PagingError);
   // Many threads over many pages with few slots, each needing 3 pages.
   std::vector<std::uint32_t> many;
   const std::uint64_t threads = 40;
@@ -400,6 +406,31 @@ TEST_CASE("progress: the livelock case completes through focus rounds") {
       CHECK(run_sum(many, 3, threads, 3, false, config, 16).out == expected);
     }
   }
+}
+
+TEST_CASE("requests are served in ascending page order into the slots of the previous round (paper)") {
+  auto device = ooc_test::make_device();
+  std::vector<std::uint32_t> src(16, 1), out(2, 0);
+  const std::vector<std::uint32_t> wants = {1, 9, 5, 13};  // pages {0, 2} and {1, 3}
+  Arena arena(device, 1u << 16);
+  ooc::PagedArray<std::uint32_t, Device> a_src(arena, src.data(), src.size(), 2, 4, "src");
+  ooc::PagedArray<std::uint32_t, Device> a_out(arena, out.data(), 2, 1, 4, "out");
+  ooc::PagingConfig config;
+  config.focus_rounds = false;
+  config.max_rounds = 5;
+  ooc::RoundDriver<Device> driver(arena, config);
+  std::vector<std::vector<std::int64_t>> seen;
+  CHECK_THROWS_AS(driver.run(
+                      "order", 2,
+                      [&](const ooc::PagingRound& round) {
+                        seen.push_back(a_src.table().slot_pages());
+                        device.launch(round.label, 1,
+                                      PagedSum{a_src.view(), a_out.view(), wants.data(), 2, true, round.status.data, 2});
+                      },
+                      a_src, a_out),
+                  ooc::PagingError);
+  using V = std::vector<std::int64_t>;
+  CHECK(seen == std::vector<V>{V{-1, -1}, V{0, 1}, V{2, 3}, V{0, 1}, V{2, 3}});
 }
 
 TEST_CASE("progress: a thread needing more pages than slots is an error with the numbers") {

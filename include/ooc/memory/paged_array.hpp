@@ -267,8 +267,10 @@ class PagedArray {
       OOC_ASSERT(!page_entry::in_core(entries[page]));
       (focused && requester_host_[page] == focus ? requests : others).push_back(page);
     }
-    shuffle(requests, shuffle_seed);
-    shuffle(others, shuffle_seed ^ 0x5bd1e995u);
+    if (shuffle_seed != 0) {
+      shuffle(requests, shuffle_seed);
+      shuffle(others, shuffle_seed ^ 0x5bd1e995u);
+    }
     requests.insert(requests.end(), others.begin(), others.end());
     Served result;
     result.requests = requests.size();

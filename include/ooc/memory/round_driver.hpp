@@ -47,6 +47,7 @@ struct PagingConfig {
   bool shuffle_requests = false;   ///< Debug: serve requests in a shuffled order (results must not change).
   std::uint64_t shuffle_seed = 0x9E3779B97F4A7C15ull;  ///< Seed of the shuffled orders (debug).
   std::uint64_t max_rounds = 1u << 20;  ///< Last-resort cap on rounds of one run; beyond it, PagingError.
+  bool focus_rounds = true;  ///< The progress guarantee; off only to show the livelock it prevents (tests).
 };
 
 /// What one run of the driver did.
@@ -163,8 +164,7 @@ class RoundDriver {
       (arrays.push_table(run_label), ...);
       // A round that completed no thread (the first excepted: it starts with nothing
       // in-core) may be a livelock: the next one runs in focus mode.
-      focus = !progressed && round > 0;
-      if (!progressed && round == 0 && requests == 0) focus = true;
+      focus = !progressed && (round > 0 || requests == 0) && config_.focus_rounds;
     }
     stats.traffic = arena_.traffic().total() - traffic_before;
     return stats;
