@@ -78,28 +78,43 @@ class ObjLineReader {
         if (any) ++line_number_;
         return any;
       }
-      char c = buffer_[pos_++];
-      any = true;
-      if (pending_cr_) {
+      if (pending_cr_) {  // the LF of a CRLF belongs to the line already returned
         pending_cr_ = false;
-        if (c == '\n') {
-          any = false;
-          continue;  // the LF of a CRLF
+        if (buffer_[pos_] == '\n') {
+          ++pos_;
+          continue;
         }
       }
-      if (c == '\n' || c == '\r') {
-        pending_cr_ = c == '\r';
-        ++line_number_;
-        return true;
-      }
-      unsigned char u = static_cast<unsigned char>(c);
-      if ((u < 0x20 && c != '\t' && c != '\v' && c != '\f') || u == 0x7F) {
+      // Scan to the end of the line in this chunk, checking for bytes no text file has.
+      const char* begin = buffer_.data() + pos_;
+      const char* stop = buffer_.data() + end_;
+      const char* p = begin;
+      while (p < stop) {
+        const unsigned char u = static_cast<unsigned char>(*p);
+        if (u >= 0x20 && u != 0x7F) {
+          ++p;
+          continue;
+        }
+        if (u == '\t' || u == '\v' || u == '\f') {
+          ++p;
+          continue;
+        }
+        if (u == '\n' || u == '\r') break;
+        line.append(begin, p);
         char hex[8];
         std::snprintf(hex, sizeof hex, "0x%02X", u);
         throw std::runtime_error("ooc: " + path_ + ":" + std::to_string(line_number_ + 1) +
                                  ": not a text file (byte " + hex + ")");
       }
-      line.push_back(c);
+      line.append(begin, p);
+      any = any || p > begin;
+      pos_ = std::size_t(p - buffer_.data());
+      if (p < stop) {  // a line end
+        pending_cr_ = *p == '\r';
+        ++pos_;
+        ++line_number_;
+        return true;
+      }
     }
   }
   /// Line number of the line last returned (1-based).
@@ -336,7 +351,7 @@ inline ObjScene load_obj(const std::string& path, const ObjOptions& options = {}
   detail::ObjIngest ingest;
   ingest.options = &options;
   std::string first_vertex_problem;
-  std::uint64_t v_lines = 0;
+  std::uint64_t v_lines = 0, f_lines = 0, reader_faces = 0;
   bool bom = false;
 
   // Pre-scan: reject binary files, count `v` lines, and find the non-finite or unreadable
@@ -346,7 +361,9 @@ inline ObjScene load_obj(const std::string& path, const ObjOptions& options = {}
     std::string line;
     while (reader.next(line)) {
       std::size_t body = 0;
-      if (detail::classify_obj_line(line, body) != detail::ObjLineKind::vertex) continue;
+      const detail::ObjLineKind kind = detail::classify_obj_line(line, body);
+      if (kind == detail::ObjLineKind::face) ++reader_faces;
+      if (kind != detail::ObjLineKind::vertex) continue;
       if (const char* why = detail::check_vertex_line(line, body)) {
         ingest.bad_vertices.push_back(v_lines);
         if (first_vertex_problem.empty())
@@ -355,8 +372,13 @@ inline ObjScene load_obj(const std::string& path, const ObjOptions& options = {}
       ++v_lines;
     }
     bom = reader.had_bom();
+    f_lines = reader_faces;
   }
   ingest.total_vertices = v_lines;
+  // Reserve from the counts (triangles: one per face; polygons grow it), so the parse
+  // buffers do not double their way up.
+  ingest.positions.reserve(std::size_t(3 * (v_lines - ingest.bad_vertices.size())));
+  ingest.indices.reserve(std::size_t(3 * f_lines));
   ingest.counts.skipped_vertices = ingest.bad_vertices.size();
 
   // Parse: tinyobjloader streams vertices and faces (raw indices) to the callbacks.
