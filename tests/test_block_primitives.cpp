@@ -1,0 +1,214 @@
+// Block-level reduce, exclusive scan and votes, against serial loops over each block's
+// values, for several block sizes, with a non-commutative op (so thread order is checked),
+// on every equivalent device (1 and 2 workers, in order and shuffled).
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cstring>
+#include <cstdint>
+#include <numeric>
+#include <random>
+#include <vector>
+
+#include <ooc/device/block_reduce.hpp>
+#include <ooc/device/block_scan.hpp>
+#include <ooc/device/block_vote.hpp>
+
+#include "backends.hpp"
+
+namespace {
+
+// An affine map x -> a*x + b (mod 2^32); composing "first f, then g" is associative but
+// not commutative, so a primitive that reorders threads gets a different answer.
+struct Affine {
+  std::uint32_t a;
+  std::uint32_t b;
+  bool operator==(const Affine& o) const { return a == o.a && b == o.b; }
+};
+struct Compose {
+  Affine operator()(const Affine& f, const Affine& g) const { return Affine{f.a * g.a, f.b * g.a + g.b}; }
+};
+const Affine affine_identity{1u, 0u};
+
+std::vector<Affine> random_affines(std::size_t n, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::vector<Affine> v(n);
+  for (auto& f : v) f = Affine{std::uint32_t(rng()) | 1u, std::uint32_t(rng())};
+  return v;
+}
+
+// Every block reduces and scans its threads' values; per-thread prefixes and per-block
+// totals go out. Runs the scan `repeats` times on the same storage (reuse across calls).
+template <std::uint32_t N, class T, class Op>
+struct ScanAndReduce {
+  static constexpr std::uint32_t block_threads = N;
+  struct Shared {
+    ooc::BlockScanStorage<T, N> scan;
+    ooc::BlockReduceStorage<T, N> reduce;
+  };
+  const T* in;
+  T* prefixes;
+  T* scan_totals;
+  T* reduce_totals;
+  Op op;
+  T identity;
+  int repeats;
+  template <class Block>
+  void operator()(Block& block, Shared& shared) const {
+    T total = identity;
+    for (int r = 0; r < repeats; ++r) {
+      block.phase([&](std::uint32_t t) {
+        shared.scan.items[t] = in[block.global_thread(t)];
+        shared.reduce.items[t] = in[block.global_thread(t)];
+      });
+      total = ooc::block_exclusive_scan(block, shared.scan, op, identity);
+      block.phase([&](std::uint32_t t) { prefixes[block.global_thread(t)] = shared.scan.items[t]; });
+    }
+    const T reduced = ooc::block_reduce(block, shared.reduce, op);
+    block.phase([&](std::uint32_t t) {
+      if (t == 0) {
+        scan_totals[block.index()] = total;
+        reduce_totals[block.index()] = reduced;
+      }
+    });
+  }
+};
+
+template <std::uint32_t N, class T, class Op>
+void check_scan_and_reduce(const std::vector<T>& in, Op op, T identity) {
+  const std::uint64_t blocks = in.size() / N;
+  std::vector<T> expected_prefix(in.size()), expected_total(blocks);
+  for (std::uint64_t b = 0; b < blocks; ++b) {
+    T acc = identity;
+    for (std::uint32_t t = 0; t < N; ++t) {
+      expected_prefix[b * N + t] = acc;
+      acc = op(acc, in[b * N + t]);
+    }
+    expected_total[b] = acc;
+  }
+  for (const auto& options : ooc_test::equivalent_device_options()) {
+    ooc::CpuSimtDevice device(options);
+    std::vector<T> prefixes(in.size()), scan_totals(blocks), reduce_totals(blocks);
+    device.launch("test.block_scan", blocks,
+                  ScanAndReduce<N, T, Op>{in.data(), prefixes.data(), scan_totals.data(), reduce_totals.data(), op,
+                                          identity, 2});
+    REQUIRE(prefixes == expected_prefix);
+    REQUIRE(scan_totals == expected_total);
+    REQUIRE(reduce_totals == expected_total);
+  }
+}
+
+template <std::uint32_t N>
+void check_all_ops() {
+  const std::uint64_t blocks = 7;
+  check_scan_and_reduce<N>(random_affines(blocks * N, N), Compose{}, affine_identity);
+  std::mt19937 rng(N + 1);
+  std::vector<std::uint32_t> u(blocks * N);
+  for (auto& x : u) x = rng();
+  check_scan_and_reduce<N>(u, ooc::Plus{}, 0u);
+  check_scan_and_reduce<N>(u, ooc::Max{}, 0u);
+  check_scan_and_reduce<N>(u, ooc::Min{}, 0xFFFFFFFFu);
+  std::vector<std::uint32_t> max_values(blocks * N, 0xFFFFFFFFu);
+  check_scan_and_reduce<N>(max_values, ooc::Plus{}, 0u);  // wraps, as unsigned arithmetic does
+}
+
+// Votes: per block, any/all/count of "value is odd", "value is nonzero".
+template <std::uint32_t N>
+struct Votes {
+  static constexpr std::uint32_t block_threads = N;
+  struct Shared {
+    ooc::BlockVoteStorage<N> vote;
+  };
+  const std::uint32_t* in;
+  std::uint32_t* out;  // 4 words per block: count odd, any odd, all odd, any nonzero
+  template <class Block>
+  void operator()(Block& block, Shared& shared) const {
+    auto odd = [&](std::uint32_t t) { return (in[block.global_thread(t)] & 1u) != 0; };
+    const std::uint32_t count = ooc::block_count(block, shared.vote, odd);
+    const bool any = ooc::block_any(block, shared.vote, odd);
+    const bool all = ooc::block_all(block, shared.vote, odd);
+    const bool nonzero = ooc::block_any(block, shared.vote, [&](std::uint32_t t) { return in[block.global_thread(t)] != 0; });
+    block.phase([&](std::uint32_t t) {
+      if (t == 0) {
+        std::uint32_t* o = out + 4 * std::uint64_t(block.index());
+        o[0] = count;
+        o[1] = any;
+        o[2] = all;
+        o[3] = nonzero;
+      }
+    });
+  }
+};
+
+template <std::uint32_t N>
+void check_votes() {
+  // Blocks: all zero, all odd, one odd (first, last, middle thread), random.
+  std::vector<std::uint32_t> in;
+  auto add_block = [&](auto value_of) {
+    for (std::uint32_t t = 0; t < N; ++t) in.push_back(value_of(t));
+  };
+  add_block([](std::uint32_t) { return 0u; });
+  add_block([](std::uint32_t t) { return 2 * t + 1; });
+  add_block([](std::uint32_t t) { return t == 0 ? 1u : 0u; });
+  add_block([](std::uint32_t t) { return t == N - 1 ? 3u : 2u; });
+  add_block([](std::uint32_t t) { return t == N / 2 ? 5u : 0u; });
+  std::mt19937 rng(N);
+  add_block([&](std::uint32_t) { return std::uint32_t(rng()); });
+  const std::uint64_t blocks = in.size() / N;
+  std::vector<std::uint32_t> expected;
+  for (std::uint64_t b = 0; b < blocks; ++b) {
+    std::uint32_t odd = 0, nonzero = 0;
+    for (std::uint32_t t = 0; t < N; ++t) {
+      odd += in[b * N + t] & 1u;
+      nonzero += in[b * N + t] != 0;
+    }
+    expected.insert(expected.end(), {odd, odd > 0 ? 1u : 0u, odd == N ? 1u : 0u, nonzero > 0 ? 1u : 0u});
+  }
+  for (const auto& options : ooc_test::equivalent_device_options()) {
+    ooc::CpuSimtDevice device(options);
+    std::vector<std::uint32_t> out(4 * blocks, 0xDEADu);
+    device.launch("test.block_vote", blocks, Votes<N>{in.data(), out.data()});
+    REQUIRE(out == expected);
+  }
+}
+
+}  // namespace
+
+TEST_CASE("block_exclusive_scan and block_reduce match a serial fold, thread order kept") {
+  check_all_ops<1>();
+  check_all_ops<2>();
+  check_all_ops<4>();
+  check_all_ops<32>();
+  check_all_ops<64>();
+  check_all_ops<128>();
+  check_all_ops<256>();
+  check_all_ops<1024>();
+}
+
+TEST_CASE("block float reductions are bit-identical on every equivalent device") {
+  constexpr std::uint32_t N = 128;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> dist(-1e6f, 1e6f);
+  std::vector<float> in(N * 9);
+  for (auto& x : in) x = dist(rng);
+  std::vector<float> first_prefix, first_total;
+  for (const auto& options : ooc_test::equivalent_device_options()) {
+    ooc::CpuSimtDevice device(options);
+    std::vector<float> prefixes(in.size()), totals(9), reduced(9);
+    device.launch("test.block_scan_float", 9,
+                  ScanAndReduce<N, float, ooc::Plus>{in.data(), prefixes.data(), totals.data(), reduced.data(), {}, 0.0f, 1});
+    if (first_prefix.empty()) {
+      first_prefix = prefixes;
+      first_total = reduced;
+    }
+    REQUIRE(std::memcmp(prefixes.data(), first_prefix.data(), prefixes.size() * sizeof(float)) == 0);
+    REQUIRE(std::memcmp(reduced.data(), first_total.data(), reduced.size() * sizeof(float)) == 0);
+  }
+}
+
+TEST_CASE("block votes: any, all and count") {
+  check_votes<1>();
+  check_votes<2>();
+  check_votes<64>();
+  check_votes<256>();
+}
