@@ -210,7 +210,10 @@ class CpuSimtDevice {
     const bool shuffle = options_.shuffle;
     const std::uint64_t seed = options_.seed ^ detail::splitmix64(launch_counter_++);
     if (blocks > 0) {
-#pragma omp parallel num_threads(worker_threads())
+      // No more workers than blocks, and no thread team at all for a one-worker launch:
+      // small launches (a scan's top level, a check) then cost no wake-ups.
+      const int workers = blocks < std::int64_t(worker_threads()) ? int(blocks) : worker_threads();
+#pragma omp parallel num_threads(workers) if (workers > 1)
       {
         // One shared-storage instance and one order buffer per worker, reused by its blocks.
         void* raw = ::operator new(sizeof(Shared) > 0 ? sizeof(Shared) : 1, std::align_val_t(64));

@@ -1,0 +1,296 @@
+/// \file
+/// Device-wide stable LSD radix sort of key-value pairs (32- or 64-bit unsigned keys, any
+/// trivially copyable value), 8-bit digits, over the key bits [begin_bit, end_bit). The
+/// in-core sort of the paper's buckets (§5.1) and of every bucket merge.
+///
+/// Each digit pass is three launches, as [MG16] without the decoupled look-back (which
+/// needs blocks to wait on one another, a forward-progress guarantee the CPU back end
+/// does not give):
+///  1. `radix_sort.upsweep`: every tile counts its digits into a digit-major histogram
+///     `[256][tiles]`, so that an exclusive scan of it gives, for digit d and tile b, the
+///     first output slot of the items of digit d in tile b;
+///  2. `scan.*`: the device exclusive scan of that histogram;
+///  3. `radix_sort.downsweep`: every tile ranks its items in thread order (per-thread
+///     digit counters in shared storage, scanned across threads per digit) and scatters
+///     them, so items of equal digit keep their order: the pass is stable, and so is the sort.
+/// Between 1 and 3, `radix_sort.check` looks at the scanned histogram; when one digit holds
+/// all n items the host skips the scatter (the pass would be the identity), so keys whose
+/// high digits are all equal (60-bit Morton codes in 64-bit words, small ranges) cost one
+/// histogram pass per such digit, not a full pass. Passes ping-pong between the caller's
+/// arrays and a double buffer in `temp`; the result always ends in the caller's arrays.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <type_traits>
+
+#include "ooc/config.hpp"
+#include "ooc/device/block_vote.hpp"
+#include "ooc/device/device_scan.hpp"
+#include "ooc/device/kernel.hpp"
+#include "ooc/device/temp_storage.hpp"
+
+namespace ooc {
+
+namespace detail {
+
+/// Bits of one radix digit.
+inline constexpr std::uint32_t radix_bits = 8;
+/// Digit values of one pass.
+inline constexpr std::uint32_t radix_digits = 1u << radix_bits;
+/// Threads of a radix sort block.
+inline constexpr std::uint32_t radix_block_threads = 32;
+/// Items each radix thread owns: a contiguous run, ranked in order (stability).
+inline constexpr std::uint32_t radix_items_per_thread = 256;
+/// Items of one radix tile (one block); fits the 16-bit per-thread counters.
+inline constexpr std::uint64_t radix_tile_items = std::uint64_t(radix_block_threads) * radix_items_per_thread;
+static_assert(radix_tile_items <= 0xFFFFu, "per-thread digit counters are 16-bit");
+static_assert(radix_digits % radix_block_threads == 0, "every thread owns the same number of digits");
+
+/// The value type of a keys-only sort.
+struct NoValue {};
+
+/// First and one-past-last item of thread t of the tile that starts at `base`.
+OOC_HD inline void radix_run(std::uint64_t base, std::uint32_t t, std::uint64_t n, std::uint64_t& begin,
+                             std::uint64_t& end) {
+  begin = base + std::uint64_t(t) * radix_items_per_thread;
+  end = begin + radix_items_per_thread < n ? begin + radix_items_per_thread : n;
+}
+
+/// Pass 1: the digit histogram of every tile, digit-major: histogram[d * tiles + tile].
+template <class Key>
+struct RadixUpsweepKernel {
+  static constexpr std::uint32_t block_threads = radix_block_threads;
+  struct Shared {
+    std::uint32_t counts[radix_digits];
+  };
+  const Key* keys;
+  std::uint64_t n;
+  std::uint32_t shift;
+  Key mask;
+  std::uint32_t* histogram;
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    const std::uint64_t base = std::uint64_t(block.index()) * radix_tile_items;
+    const std::uint64_t tiles = block.grid_blocks();
+    block.phase([&](std::uint32_t t) {
+      for (std::uint32_t d = t; d < radix_digits; d += radix_block_threads) shared.counts[d] = 0;
+    });
+    // Counting commutes, so the shared atomics leave the same counts in any order.
+    block.phase([&](std::uint32_t t) {
+      std::uint64_t begin, end;
+      radix_run(base, t, n, begin, end);
+      for (std::uint64_t i = begin; i < end; ++i)
+        block.block_atomic_add(&shared.counts[std::uint32_t((keys[i] >> shift) & mask)], 1u);
+    });
+    block.phase([&](std::uint32_t t) {
+      for (std::uint32_t d = t; d < radix_digits; d += radix_block_threads)
+        histogram[std::uint64_t(d) * tiles + block.index()] = shared.counts[d];
+    });
+  }
+};
+
+/// Between passes 2 and 3: `*trivial` = 1 when one digit holds all n items (the pass is
+/// the identity), from the scanned histogram; one block of 256 threads, one per digit.
+struct RadixCheckKernel {
+  static constexpr std::uint32_t block_threads = radix_digits;
+  struct Shared {
+    BlockVoteStorage<radix_digits> vote;
+  };
+  const std::uint32_t* scanned;
+  std::uint64_t tiles;
+  std::uint64_t n;
+  std::uint32_t* trivial;
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    const bool one_digit = block_any(block, shared.vote, [&](std::uint32_t d) {
+      const std::uint64_t first = scanned[std::uint64_t(d) * tiles];
+      const std::uint64_t next = d + 1 < radix_digits ? scanned[std::uint64_t(d + 1) * tiles] : n;
+      return next - first == n;
+    });
+    block.phase([&](std::uint32_t t) {
+      if (t == 0) *trivial = one_digit ? 1u : 0u;
+    });
+  }
+};
+
+/// Pass 3: ranks every tile's items in thread order and scatters them to their slots.
+template <class Key, class Value>
+struct RadixDownsweepKernel {
+  static constexpr std::uint32_t block_threads = radix_block_threads;
+  struct Shared {
+    std::uint16_t rank[radix_block_threads][radix_digits];  ///< Per thread and digit: count, then first rank in the tile.
+    std::uint32_t slot[radix_digits];                      ///< First output slot of this tile's digit d.
+  };
+  const Key* keys_in;
+  const Value* values_in;  ///< Null for a keys-only sort.
+  Key* keys_out;
+  Value* values_out;
+  std::uint64_t n;
+  std::uint32_t shift;
+  Key mask;
+  const std::uint32_t* scanned;  ///< The exclusive scan of the upsweep's histogram.
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    const std::uint64_t base = std::uint64_t(block.index()) * radix_tile_items;
+    const std::uint64_t tiles = block.grid_blocks();
+    // Step 1: each thread counts the digits of its own run.
+    block.phase([&](std::uint32_t t) {
+      std::uint16_t* mine = shared.rank[t];
+      for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = 0;
+      std::uint64_t begin, end;
+      radix_run(base, t, n, begin, end);
+      for (std::uint64_t i = begin; i < end; ++i) ++mine[std::uint32_t((keys_in[i] >> shift) & mask)];
+    });
+    // Step 2: per digit, an exclusive scan of the counts across threads (in thread order)
+    // gives each thread's first rank among the tile's items of that digit. Thread t owns
+    // adjacent digits, so that its walk down the threads' rows reads whole cache lines.
+    block.phase([&](std::uint32_t t) {
+      constexpr std::uint32_t per_thread = radix_digits / radix_block_threads;
+      const std::uint32_t first = t * per_thread;
+      std::uint32_t running[per_thread] = {};
+      for (std::uint32_t u = 0; u < radix_block_threads; ++u) {
+        std::uint16_t* row = shared.rank[u] + first;
+        for (std::uint32_t k = 0; k < per_thread; ++k) {
+          const std::uint32_t c = row[k];
+          row[k] = std::uint16_t(running[k]);
+          running[k] += c;
+        }
+      }
+      for (std::uint32_t k = 0; k < per_thread; ++k)
+        shared.slot[first + k] = scanned[std::uint64_t(first + k) * tiles + block.index()];
+    });
+    // Step 3: each thread scatters its run in order.
+    block.phase([&](std::uint32_t t) {
+      std::uint16_t* mine = shared.rank[t];
+      std::uint64_t begin, end;
+      radix_run(base, t, n, begin, end);
+      if (values_in != nullptr) {
+        for (std::uint64_t i = begin; i < end; ++i) {
+          const Key k = keys_in[i];
+          const std::uint32_t d = std::uint32_t((k >> shift) & mask);
+          const std::uint32_t slot = shared.slot[d] + mine[d]++;
+          keys_out[slot] = k;
+          values_out[slot] = values_in[i];
+        }
+      } else {
+        for (std::uint64_t i = begin; i < end; ++i) {
+          const Key k = keys_in[i];
+          const std::uint32_t d = std::uint32_t((k >> shift) & mask);
+          keys_out[shared.slot[d] + mine[d]++] = k;
+        }
+      }
+    });
+  }
+};
+
+/// Tiles of a radix sort of n items.
+constexpr std::uint64_t radix_tiles(std::uint64_t n) { return blocks_for(n, radix_tile_items); }
+
+}  // namespace detail
+
+/// Most items one radix sort takes (output slots are 32-bit).
+inline constexpr std::uint64_t radix_sort_max_items = 0xFFFFFFFFull;
+
+/// Temporary bytes `device_radix_sort_pairs` needs for `n` pairs (`Value` = void for keys only).
+template <class Key, class Value>
+constexpr std::size_t device_radix_sort_temp_bytes(std::uint64_t n) {
+  const std::uint64_t histogram = std::uint64_t(detail::radix_digits) * detail::radix_tiles(n);
+  std::size_t bytes = temp_alignment_slack + temp_array_bytes<Key>(n) + temp_array_bytes<std::uint32_t>(histogram) +
+                      temp_array_bytes<std::uint32_t>(1) + detail::tile_scan_levels_bytes<std::uint32_t>(histogram);
+  if constexpr (!std::is_void_v<Value>) bytes += temp_array_bytes<Value>(n);
+  return bytes;
+}
+
+namespace detail {
+
+template <class Device, class Key, class Value>
+void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void* temp, std::size_t temp_bytes,
+                int begin_bit, int end_bit, const char* name) {
+  static_assert(std::is_same_v<Key, std::uint32_t> || std::is_same_v<Key, std::uint64_t>,
+                "radix sort keys are 32- or 64-bit unsigned integers");
+  static_assert(std::is_trivially_copyable_v<Value>, "radix sort values are plain data");
+  constexpr int key_bits = int(sizeof(Key) * 8);
+  if (begin_bit < 0 || end_bit > key_bits || begin_bit > end_bit)
+    throw std::invalid_argument(std::string("ooc: ") + name + ": bits [" + std::to_string(begin_bit) + ", " +
+                                std::to_string(end_bit) + ") are not within a " + std::to_string(key_bits) +
+                                "-bit key");
+  if (n > radix_sort_max_items)
+    throw std::length_error(std::string("ooc: ") + name + " sorts at most 2^32-1 items, asked for " +
+                            std::to_string(n));
+  constexpr bool with_values = !std::is_same_v<Value, NoValue>;
+  const std::size_t needed =
+      with_values ? device_radix_sort_temp_bytes<Key, Value>(n) : device_radix_sort_temp_bytes<Key, void>(n);
+  require_temp_bytes(name, needed, temp, temp_bytes);
+  if (n <= 1 || begin_bit == end_bit) return;
+
+  // Carve the double buffer, the histogram, its scan's levels and the check flag.
+  const std::uint64_t tiles = radix_tiles(n);
+  const std::uint64_t histogram_items = std::uint64_t(radix_digits) * tiles;
+  TempCarver carver(temp);
+  Key* keys_alt = carver.template take<Key>(n);
+  Value* values_alt = with_values ? carver.template take<Value>(n) : nullptr;
+  std::uint32_t* histogram = carver.template take<std::uint32_t>(histogram_items);
+  std::uint32_t* trivial = carver.template take<std::uint32_t>(1);
+  void* scan_temp = carver.rest();
+
+  Key* keys_src = keys;
+  Value* values_src = with_values ? values : nullptr;
+  Key* keys_dst = keys_alt;
+  Value* values_dst = values_alt;
+  for (int shift = begin_bit; shift < end_bit; shift += int(radix_bits)) {
+    const int bits = end_bit - shift < int(radix_bits) ? end_bit - shift : int(radix_bits);
+    const Key mask = Key((Key(1) << bits) - 1);
+    device.launch("radix_sort.upsweep", tiles,
+                  RadixUpsweepKernel<Key>{keys_src, n, std::uint32_t(shift), mask, histogram});
+    tile_scan(device, histogram_items, LoadArray<std::uint32_t>{histogram}, StoreExclusive<std::uint32_t>{histogram},
+              Plus{}, std::uint32_t(0), scan_temp, static_cast<std::uint32_t*>(nullptr),
+              ScanLabels{"radix_sort.scan.reduce", "radix_sort.scan.downsweep", "radix_sort.scan.single"});
+    device.launch("radix_sort.check", 1, RadixCheckKernel{histogram, tiles, n, trivial});
+    std::uint32_t skip = 0;
+    device.copy_to_host(&skip, trivial, sizeof(skip));
+    if (skip != 0) continue;
+    device.launch("radix_sort.downsweep", tiles,
+                  RadixDownsweepKernel<Key, Value>{keys_src, values_src, keys_dst, values_dst, n, std::uint32_t(shift),
+                                                   mask, histogram});
+    Key* k = keys_src;
+    keys_src = keys_dst;
+    keys_dst = k;
+    Value* v = values_src;
+    values_src = values_dst;
+    values_dst = v;
+  }
+  if (keys_src != keys) {
+    device.copy_on_device(keys, keys_src, std::size_t(n) * sizeof(Key));
+    if (with_values) device.copy_on_device(values, values_src, std::size_t(n) * sizeof(Value));
+  }
+}
+
+}  // namespace detail
+
+/// Sorts the pairs (keys[i], values[i]), i < n, by the key bits [begin_bit, end_bit),
+/// stably (pairs of equal digits keep their input order), in place in the caller's device
+/// arrays. `Key` is std::uint32_t or std::uint64_t; `temp` holds
+/// `device_radix_sort_temp_bytes<Key, Value>(n)` bytes, else std::invalid_argument; bad
+/// bits raise std::invalid_argument, n > `radix_sort_max_items` std::length_error.
+template <class Device, class Key, class Value>
+void device_radix_sort_pairs(Device& device, Key* keys, Value* values, std::uint64_t n, void* temp,
+                             std::size_t temp_bytes, int begin_bit = 0, int end_bit = int(sizeof(Key) * 8)) {
+  detail::radix_sort(device, keys, values, n, temp, temp_bytes, begin_bit, end_bit, "device_radix_sort_pairs");
+}
+
+/// Sorts `keys[0..n)` by the bits [begin_bit, end_bit) (see `device_radix_sort_pairs`);
+/// `temp` holds `device_radix_sort_temp_bytes<Key, void>(n)` bytes.
+template <class Device, class Key>
+void device_radix_sort_keys(Device& device, Key* keys, std::uint64_t n, void* temp, std::size_t temp_bytes,
+                            int begin_bit = 0, int end_bit = int(sizeof(Key) * 8)) {
+  detail::radix_sort(device, keys, static_cast<detail::NoValue*>(nullptr), n, temp, temp_bytes, begin_bit, end_bit,
+                     "device_radix_sort_keys");
+}
+
+}  // namespace ooc
