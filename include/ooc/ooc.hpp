@@ -5,4 +5,5 @@
 #include "ooc/config.hpp"
 #include "ooc/device.hpp"
 #include "ooc/memory.hpp"
+#include "ooc/sort.hpp"
 #include "ooc/scene.hpp"

@@ -1,0 +1,468 @@
+/// \file
+/// Out-of-core key-value sort (§5.1) of pairs held in host memory, through the bounded
+/// device arena: buckets of S_b pairs sorted in-core by the device radix sort, then
+/// ceil(log2 N_b) merge levels. Two runs that fit the arena together merge in-core by
+/// rank (Figure 2); larger runs merge with the Hagerup–Rüb sampled merge [HR89, Sen10]
+/// (Figure 3): every b-th key of both runs is sampled with its rank, the samples are
+/// merged, the LF flags and their scans PLSA/PRSA bound each sample's rank in the other
+/// run to one sub-array of b keys, and the disjoint ranges between samples are merged in
+/// rounds that fit the arena, each written at the offset its ranks give.
+///
+/// Two choices keep the host-to-device traffic at exactly one upload of every pair per
+/// level (plus the buckets' upload), which the paper's description leaves open:
+///  - the samples are never uploaded: the arena keeps every b-th key of the whole array,
+///    taken from each sorted bucket and each merged range while it is in-core;
+///  - a sample's rank is searched only when the sample bounds a round, and only once its
+///    sub-array is in-core for that round's merge: PLSA/PRSA give, without any upload, the
+///    last position the rank can take (the end of its sub-array), so a round uploads its
+///    ranges up to that bound, finds the exact rank in-core, merges up to it and keeps the
+///    rest (under b keys a run) in the arena for the next round.
+/// Stable: equal keys keep their input order (buckets are sorted stably, merges put the
+/// left run first on ties), so the hierarchy built on the codes is deterministic.
+#pragma once
+
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <cstring>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "ooc/config.hpp"
+#include "ooc/device/device_radix_sort.hpp"
+#include "ooc/device/device_scan.hpp"
+#include "ooc/device/kernel.hpp"
+#include "ooc/memory/arena.hpp"
+#include "ooc/memory/size.hpp"
+#include "ooc/memory/traffic.hpp"
+#include "ooc/sort/merge_by_rank.hpp"
+#include "ooc/sort/sort_kernels.hpp"
+
+namespace ooc {
+
+/// Options of the out-of-core sort.
+struct OutOfCoreSortConfig {
+  std::uint64_t bucket_pairs = 32ull << 20;  ///< S_b, pairs per bucket sorted in-core (§5.1: 32M); clamped to what the arena holds.
+  std::uint32_t sample_stride = 16384;       ///< b, every b-th key sampled (a power of two; §7's page of 16K primitives); lowered when the arena is small.
+};
+
+/// What one out-of-core sort did.
+struct OutOfCoreSortStats {
+  std::uint64_t pairs = 0;           ///< Pairs sorted.
+  std::uint64_t bucket_pairs = 0;    ///< S_b used.
+  std::uint64_t buckets = 0;         ///< N_b.
+  std::uint32_t sample_stride = 0;   ///< b used.
+  std::uint32_t merge_levels = 0;    ///< ceil(log2 N_b).
+  std::uint64_t in_core_merges = 0;  ///< Merges of two runs that fit the arena together.
+  std::uint64_t sampled_merges = 0;  ///< Hagerup–Rüb merges.
+  std::uint64_t sampled_rounds = 0;  ///< Rounds of the sampled merges.
+  double bucket_seconds = 0.0;       ///< Wall time of the bucket sorts.
+  double merge_seconds = 0.0;        ///< Wall time of the merge levels.
+  TrafficCounts traffic;             ///< Bytes and transfers the sort moved.
+};
+
+/// Thrown when the arena cannot hold what one step of the sort needs; the message gives
+/// the smallest capacity that would do for this input.
+class SortArenaTooSmall : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+namespace detail {
+
+/// The arena sizes of one sort, fixed before it starts.
+struct SortPlan {
+  std::uint64_t bucket_pairs = 0;
+  std::uint64_t stride = 0;
+};
+
+template <class Device, class Key, class Value>
+class OutOfCoreSorter {
+  using Arena = DeviceArena<Device>;
+
+ public:
+  /// Arena bytes the every-b-th-key samples of n pairs take for the whole sort.
+  static std::uint64_t sample_bytes(std::uint64_t n, std::uint64_t stride) {
+    return Arena::template footprint<Key>(blocks_for(n, stride) + 1);
+  }
+  /// Arena bytes of a bucket sort of s pairs (pairs and radix temp).
+  static std::uint64_t bucket_bytes(std::uint64_t s) {
+    return Arena::template footprint<Key>(s) + Arena::template footprint<Value>(s) +
+           Arena::alignment + align_temp_bytes(device_radix_sort_temp_bytes<Key, Value>(s));
+  }
+  /// Arena bytes of the planning of a sampled merge of n pairs in all (samples merged, LF,
+  /// PLSA and the scan's temp).
+  static std::uint64_t plan_bytes(std::uint64_t n, std::uint64_t stride) {
+    const std::uint64_t k = blocks_for(n, stride) + 2;
+    return 2 * (Arena::template footprint<Key>(k) + Arena::template footprint<std::uint32_t>(k)) +
+           3 * Arena::template footprint<std::uint32_t>(k) + Arena::alignment +
+           align_temp_bytes(device_scan_temp_bytes<std::uint32_t>(k));
+  }
+  /// Arena bytes of merge rounds of `m` pairs: two input ranges and the output of m pairs
+  /// each, the carried tails (under b keys a run) and one rank word.
+  static std::uint64_t round_bytes(std::uint64_t m, std::uint64_t stride) {
+    const std::uint64_t pairs = 3 * (Arena::template footprint<Key>(m) + Arena::template footprint<Value>(m));
+    const std::uint64_t carries = 2 * (Arena::template footprint<Key>(2 * stride) +
+                                       Arena::template footprint<Value>(2 * stride));
+    return pairs + carries + Arena::template footprint<std::uint64_t>(1);
+  }
+  /// Arena bytes a sort of n pairs with stride b needs at the least.
+  static std::uint64_t min_bytes(std::uint64_t n, std::uint64_t stride) {
+    std::uint64_t step = std::max(bucket_bytes(std::min<std::uint64_t>(n, stride)),
+                                  n > stride ? std::max(plan_bytes(n, stride), round_bytes(4 * stride, stride)) : 0);
+    return sample_bytes(n, stride) + step;
+  }
+
+  /// The bucket size and stride for n pairs in an arena of `capacity` bytes.
+  static SortPlan plan(std::uint64_t n, std::uint64_t capacity, const OutOfCoreSortConfig& config) {
+    if (config.sample_stride == 0 || (config.sample_stride & (config.sample_stride - 1)) != 0)
+      throw std::invalid_argument("ooc: out-of-core sort: sample_stride " + std::to_string(config.sample_stride) +
+                                  " is not a power of two");
+    if (config.bucket_pairs == 0) throw std::invalid_argument("ooc: out-of-core sort: bucket_pairs is 0");
+    std::uint64_t smallest_need = UINT64_MAX;
+    for (std::uint64_t stride = config.sample_stride; stride >= 1; stride /= 2) {
+      const std::uint64_t need = min_bytes(n, stride);
+      smallest_need = std::min(smallest_need, need);
+      if (need > capacity) continue;
+      // The largest bucket that fits beside the samples, a multiple of the stride.
+      const std::uint64_t room = capacity - sample_bytes(n, stride);
+      std::uint64_t lo = std::min<std::uint64_t>(stride, n), hi = std::min<std::uint64_t>(n, config.bucket_pairs);
+      hi = std::max(hi, lo);
+      while (lo < hi) {
+        const std::uint64_t mid = lo + (hi - lo + 1) / 2;
+        if (bucket_bytes(mid) <= room)
+          lo = mid;
+        else
+          hi = mid - 1;
+      }
+      if (lo < n) lo = std::max<std::uint64_t>(lo / stride * stride, stride);
+      return {lo, stride};
+    }
+    throw SortArenaTooSmall("ooc: out-of-core sort of " + std::to_string(n) + " pairs needs an arena of at least " +
+                            std::to_string(smallest_need) + " bytes (" + format_bytes(smallest_need) + "), given " +
+                            std::to_string(capacity) + " bytes (" + format_bytes(capacity) + ")");
+  }
+
+  OutOfCoreSorter(Arena& arena, const OutOfCoreSortConfig& config) : arena_(arena), config_(config) {}
+
+  OutOfCoreSortStats sort(Key* keys, Value* values, std::uint64_t n, Key* scratch_keys, Value* scratch_values) {
+    OutOfCoreSortStats stats;
+    stats.pairs = n;
+    if (n == 0) return stats;
+    const TrafficCounts before = arena_.traffic().total();
+    // The plan must hold with what is free now, whatever else the caller keeps in the arena.
+    const SortPlan p = plan(n, arena_.free_bytes(), config_);
+    stride_ = p.stride;
+    stats.bucket_pairs = p.bucket_pairs;
+    stats.sample_stride = std::uint32_t(p.stride);
+    stats.buckets = blocks_for(n, p.bucket_pairs);
+    while ((std::uint64_t(1) << stats.merge_levels) < stats.buckets) ++stats.merge_levels;
+
+    samples_ = arena_.template allocate<Key>(blocks_for(n, stride_) + 1, "sort.samples");
+    // Ping-pong between the caller's arrays and the scratch so that the last level writes
+    // the caller's arrays: the buckets go to the caller's arrays after an even number of
+    // levels, to the scratch after an odd one.
+    Key* src_keys = keys;
+    Value* src_values = values;
+    Key* dst_keys = scratch_keys;
+    Value* dst_values = scratch_values;
+    if (stats.merge_levels % 2 == 0) {
+      std::swap(src_keys, dst_keys);
+      std::swap(src_values, dst_values);
+    }
+
+    // Buckets: upload, sort in-core, take the samples, download.
+    auto start = std::chrono::steady_clock::now();
+    sort_buckets(keys, values, dst_keys, dst_values, n, p.bucket_pairs);
+    stats.bucket_seconds = seconds_since(start);
+    std::swap(src_keys, dst_keys);
+    std::swap(src_values, dst_values);
+
+    // Merge levels: runs of width w merge pairwise into runs of 2w.
+    start = std::chrono::steady_clock::now();
+    for (std::uint64_t width = p.bucket_pairs; width < n; width *= 2) {
+      for (std::uint64_t first = 0; first < n; first += 2 * width) {
+        const std::uint64_t left_count = std::min(width, n - first);
+        const std::uint64_t right_count = std::min(width, n - first - left_count);
+        if (right_count == 0) {
+          // The last run has no partner at this level: it stays as it is.
+          std::memcpy(dst_keys + first, src_keys + first, left_count * sizeof(Key));
+          std::memcpy(dst_values + first, src_values + first, left_count * sizeof(Value));
+          continue;
+        }
+        merge_runs(src_keys + first, src_values + first, left_count, right_count, dst_keys + first,
+                   dst_values + first, first, stats);
+      }
+      std::swap(src_keys, dst_keys);
+      std::swap(src_values, dst_values);
+    }
+    stats.merge_seconds = seconds_since(start);
+    OOC_ASSERT(src_keys == keys);
+    arena_.free(samples_);
+    stats.traffic = arena_.traffic().total() - before;
+    return stats;
+  }
+
+ private:
+  static double seconds_since(std::chrono::steady_clock::time_point start) {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  }
+
+  void extract_samples(DeviceSpan<Key> keys, std::uint64_t count, std::uint64_t first_position) {
+    const std::uint64_t first_sample = (first_position + stride_ - 1) / stride_;
+    const std::uint64_t end_sample = (first_position + count + stride_ - 1) / stride_;
+    if (end_sample <= first_sample) return;
+    arena_.device().launch("sort.extract_samples",
+                           blocks_for(end_sample - first_sample, ExtractSamplesKernel<Key>::block_threads),
+                           ExtractSamplesKernel<Key>{keys.data, count, first_position, stride_, samples_.data});
+  }
+
+  void sort_buckets(const Key* in_keys, const Value* in_values, Key* out_keys, Value* out_values, std::uint64_t n,
+                    std::uint64_t bucket_pairs) {
+    Device& device = arena_.device();
+    auto bucket_keys = arena_.template allocate<Key>(bucket_pairs, "sort.bucket_keys");
+    auto bucket_values = arena_.template allocate<Value>(bucket_pairs, "sort.bucket_values");
+    const std::size_t temp_bytes = device_radix_sort_temp_bytes<Key, Value>(bucket_pairs);
+    auto temp = arena_.template allocate<unsigned char>(temp_bytes, "sort.radix_temp");
+    for (std::uint64_t first = 0; first < n; first += bucket_pairs) {
+      const std::uint64_t count = std::min(bucket_pairs, n - first);
+      arena_.upload(bucket_keys, 0, in_keys + first, count, "sort.bucket");
+      arena_.upload(bucket_values, 0, in_values + first, count, "sort.bucket");
+      device_radix_sort_pairs(device, bucket_keys.data, bucket_values.data, count, temp.data, temp_bytes);
+      extract_samples(bucket_keys, count, first);
+      arena_.download(out_keys + first, bucket_keys, 0, count, "sort.bucket");
+      arena_.download(out_values + first, bucket_values, 0, count, "sort.bucket");
+    }
+    arena_.free(temp);
+    arena_.free(bucket_values);
+    arena_.free(bucket_keys);
+  }
+
+  /// One merged sample as the host plans rounds with it: where it is in its own run, and
+  /// the last position its rank in the other run can take (the end of its sub-array).
+  struct Boundary {
+    bool from_right = false;
+    std::uint64_t own = 0;         ///< Its position in its own run (exact).
+    std::uint64_t other_first = 0; ///< First position its rank in the other run can take.
+    std::uint64_t other_last = 0;  ///< Last position its rank in the other run can take.
+    std::uint64_t left_max() const { return from_right ? other_last : own; }
+    std::uint64_t right_max() const { return from_right ? own : other_last; }
+  };
+
+  /// Samples of both runs merged (Figure 3: S_L ∪ S_R with R_L ∪ R_R), LF and its scan
+  /// PLSA (PRSA = i - PLSA), brought to the host as the boundaries of the rounds.
+  std::vector<Boundary> plan_boundaries(std::uint64_t first, std::uint64_t left_count,
+                                        std::uint64_t right_count) {
+    Device& device = arena_.device();
+    const std::uint64_t kl = blocks_for(left_count, stride_), kr = blocks_for(right_count, stride_), k = kl + kr;
+    auto left_samples = arena_.template allocate<Key>(kl, "sort.plan");
+    auto right_samples = arena_.template allocate<Key>(kr, "sort.plan");
+    auto left_origins = arena_.template allocate<std::uint32_t>(kl, "sort.plan");
+    auto right_origins = arena_.template allocate<std::uint32_t>(kr, "sort.plan");
+    auto merged_keys = arena_.template allocate<Key>(k, "sort.plan");
+    auto merged_origins = arena_.template allocate<std::uint32_t>(k, "sort.plan");
+    auto left_flags = arena_.template allocate<std::uint32_t>(k, "sort.plan");
+    auto left_before = arena_.template allocate<std::uint32_t>(k, "sort.plan");
+    const std::size_t scan_bytes = device_scan_temp_bytes<std::uint32_t>(k);
+    auto scan_temp = arena_.template allocate<unsigned char>(scan_bytes, "sort.plan");
+
+    // Both runs start at multiples of the stride, so their samples are slices of the
+    // array-wide samples kept in the arena.
+    device.copy_on_device(left_samples.data, samples_.data + first / stride_, kl * sizeof(Key));
+    device.copy_on_device(right_samples.data, samples_.data + (first + left_count) / stride_, kr * sizeof(Key));
+    device.launch("sort.number_samples", blocks_for(kl, NumberSamplesKernel::block_threads),
+                  NumberSamplesKernel{left_origins.data, kl, 0u});
+    device.launch("sort.number_samples", blocks_for(kr, NumberSamplesKernel::block_threads),
+                  NumberSamplesKernel{right_origins.data, kr, sample_from_right});
+    merge_by_rank(device, left_samples.data, left_origins.data, kl, right_samples.data, right_origins.data, kr,
+                  merged_keys.data, merged_origins.data, "sort.merge_samples");
+    device.launch("sort.left_flags", blocks_for(k, LeftFlagsKernel::block_threads),
+                  LeftFlagsKernel{merged_origins.data, left_flags.data, k});
+    device_exclusive_sum(device, left_flags.data, left_before.data, k, scan_temp.data, scan_bytes);
+
+    std::vector<std::uint32_t> origins(k), plsa(k);
+    arena_.download(origins.data(), merged_origins, "sort.plan");
+    arena_.download(plsa.data(), left_before, "sort.plan");
+    for (auto span : {scan_temp}) arena_.free(span);
+    for (auto span : {left_before, left_flags, merged_origins, right_origins, left_origins}) arena_.free(span);
+    for (auto span : {merged_keys, right_samples, left_samples}) arena_.free(span);
+
+    std::vector<Boundary> boundaries(k + 1);
+    for (std::uint64_t i = 0; i < k; ++i) {
+      Boundary& b = boundaries[i];
+      b.from_right = (origins[i] & sample_from_right) != 0;
+      b.own = std::uint64_t(origins[i] & ~sample_from_right) * stride_;
+      // PLSA / PRSA: samples of the other run before this one; its rank lies after the
+      // last of them and no later than the next one.
+      const std::uint64_t other_before = b.from_right ? plsa[i] : i - plsa[i];
+      const std::uint64_t other_count = b.from_right ? left_count : right_count;
+      b.other_first = other_before == 0 ? 0 : (other_before - 1) * stride_ + 1;
+      b.other_last = std::min(other_before * stride_, other_count);
+    }
+    boundaries[k] = {false, left_count, right_count, right_count};  // the end of both runs
+    return boundaries;
+  }
+
+  void merge_runs(const Key* keys, const Value* values, std::uint64_t left_count, std::uint64_t right_count,
+                  Key* out_keys, Value* out_values, std::uint64_t first, OutOfCoreSortStats& stats) {
+    Device& device = arena_.device();
+    const std::uint64_t total = left_count + right_count;
+    const Key* right_keys = keys + left_count;
+    const Value* right_values = values + left_count;
+
+    // In-core when both runs and the output fit at once (Figure 2); else sampled rounds.
+    const std::uint64_t free = arena_.largest_free_block();
+    const bool in_core = round_bytes(total, stride_) <= free;
+    std::vector<Boundary> boundaries;
+    std::uint64_t budget = total;
+    if (in_core) {
+      boundaries.push_back({false, left_count, right_count, right_count});
+      ++stats.in_core_merges;
+    } else {
+      boundaries = plan_boundaries(first, left_count, right_count);
+      ++stats.sampled_merges;
+      // The largest rounds that fit what is free now.
+      std::uint64_t lo = 0, hi = total;
+      const std::uint64_t room = arena_.largest_free_block();
+      while (lo < hi) {
+        const std::uint64_t mid = lo + (hi - lo + 1) / 2;
+        if (round_bytes(mid, stride_) <= room)
+          lo = mid;
+        else
+          hi = mid - 1;
+      }
+      budget = lo;
+      if (budget < 4 * stride_)
+        throw SortArenaTooSmall("ooc: out-of-core sort: a sampled merge round needs an arena of at least " +
+                                std::to_string(round_bytes(4 * stride_, stride_) + (arena_.used())) +
+                                " bytes, given " + std::to_string(arena_.capacity()));
+    }
+
+    auto left_in = allocate_pairs(budget, "sort.merge_left");
+    auto right_in = allocate_pairs(budget, "sort.merge_right");
+    auto out = allocate_pairs(budget, "sort.merge_out");
+    auto left_carry = allocate_pairs(2 * stride_, "sort.carry");
+    auto right_carry = allocate_pairs(2 * stride_, "sort.carry");
+    auto rank = arena_.template allocate<std::uint64_t>(1, "sort.rank");
+
+    // Exact start of the current round in both runs, how far each run is in-core.
+    std::uint64_t left_at = 0, right_at = 0, left_loaded = 0, right_loaded = 0;
+    std::size_t next = 0;
+    while (left_at < left_count || right_at < right_count) {
+      // The farthest boundary whose bounded ranges fit this round's budget.
+      std::size_t z = next;
+      OOC_ASSERT(z < boundaries.size());
+      auto span_of = [&](std::size_t j) {
+        return (boundaries[j].left_max() - left_at) + (boundaries[j].right_max() - right_at);
+      };
+      if (span_of(z) > budget) throw SortArenaTooSmall("ooc: out-of-core sort: a merge range exceeds the round budget");
+      while (z + 1 < boundaries.size() && span_of(z + 1) <= budget) ++z;
+      const Boundary& b = boundaries[z];
+
+      // Upload what the round needs past what is already in-core.
+      const std::uint64_t left_end = b.left_max(), right_end = b.right_max();
+      upload_pairs(left_in, left_loaded - left_at, keys + left_loaded, values + left_loaded, left_end - left_loaded);
+      upload_pairs(right_in, right_loaded - right_at, right_keys + right_loaded, right_values + right_loaded,
+                   right_end - right_loaded);
+      left_loaded = left_end;
+      right_loaded = right_end;
+
+      // The boundary's exact rank in the other run, searched in its in-core sub-array.
+      std::uint64_t left_stop = b.left_max(), right_stop = b.right_max();
+      if (z + 1 < boundaries.size()) {
+        const bool from_right = b.from_right;
+        const std::uint64_t other_at = from_right ? left_at : right_at;
+        const std::uint64_t search_first = std::max(b.other_first, other_at);
+        const Key key = from_right ? right_keys[b.own] : keys[b.own];
+        const PairSpan& other = from_right ? left_in : right_in;
+        device.launch("sort.boundary_rank", 1,
+                      BoundaryRankKernel<Key>{other.keys.data + (search_first - other_at), b.other_last - search_first,
+                                              key, from_right ? 1u : 0u, search_first, rank.data});
+        std::uint64_t exact = 0;
+        arena_.download(&exact, rank, "sort.rank");
+        (from_right ? left_stop : right_stop) = exact;
+      }
+
+      // Merge the round's ranges and write them at the offset their ranks give.
+      const std::uint64_t nl = left_stop - left_at, nr = right_stop - right_at;
+      merge_by_rank(device, left_in.keys.data, left_in.values.data, nl, right_in.keys.data, right_in.values.data, nr,
+                    out.keys.data, out.values.data, "sort.merge_range");
+      extract_samples(out.keys, nl + nr, first + left_at + right_at);
+      arena_.download(out_keys + left_at + right_at, out.keys, 0, nl + nr, "sort.merge");
+      arena_.download(out_values + left_at + right_at, out.values, 0, nl + nr, "sort.merge");
+      if (!in_core) ++stats.sampled_rounds;
+
+      // What was loaded past the exact boundary stays in the arena for the next round.
+      carry(left_in, left_carry, nl, left_loaded - left_stop);
+      carry(right_in, right_carry, nr, right_loaded - right_stop);
+      left_at = left_stop;
+      right_at = right_stop;
+      next = z + 1;
+    }
+
+    arena_.free(rank);
+    for (PairSpan* s : {&right_carry, &left_carry, &out, &right_in, &left_in}) {
+      arena_.free(s->values);
+      arena_.free(s->keys);
+    }
+  }
+
+  struct PairSpan {
+    DeviceSpan<Key> keys;
+    DeviceSpan<Value> values;
+  };
+  PairSpan allocate_pairs(std::uint64_t count, const char* label) {
+    PairSpan s;
+    s.keys = arena_.template allocate<Key>(count, label);
+    s.values = arena_.template allocate<Value>(count, label);
+    return s;
+  }
+  void upload_pairs(PairSpan& dst, std::uint64_t offset, const Key* keys, const Value* values, std::uint64_t count) {
+    arena_.upload(dst.keys, offset, keys, count, "sort.merge");
+    arena_.upload(dst.values, offset, values, count, "sort.merge");
+  }
+  /// Moves `span[from, from + count)` to the front of `span` through `staging` (device
+  /// copies never overlap, as cudaMemcpy requires).
+  void carry(PairSpan& span, PairSpan& staging, std::uint64_t from, std::uint64_t count) {
+    if (count == 0 || from == 0) return;
+    OOC_ASSERT(count <= staging.keys.size);
+    Device& device = arena_.device();
+    device.copy_on_device(staging.keys.data, span.keys.data + from, count * sizeof(Key));
+    device.copy_on_device(staging.values.data, span.values.data + from, count * sizeof(Value));
+    device.copy_on_device(span.keys.data, staging.keys.data, count * sizeof(Key));
+    device.copy_on_device(span.values.data, staging.values.data, count * sizeof(Value));
+  }
+
+  Arena& arena_;
+  OutOfCoreSortConfig config_;
+  std::uint64_t stride_ = 0;
+  DeviceSpan<Key> samples_;
+};
+
+}  // namespace detail
+
+/// Sorts the host pairs (keys[i], values[i]), i < n, by key, stably, through `arena`;
+/// `scratch_keys` and `scratch_values` are host arrays of n elements the sort uses as the
+/// other side of its ping-pong (their contents are lost). Key: std::uint32_t or
+/// std::uint64_t. Throws SortArenaTooSmall, naming the least capacity, when the arena's
+/// free bytes cannot hold one step.
+template <class Device, class Key, class Value>
+OutOfCoreSortStats out_of_core_sort(DeviceArena<Device>& arena, Key* keys, Value* values, std::uint64_t n,
+                                    Key* scratch_keys, Value* scratch_values, const OutOfCoreSortConfig& config = {}) {
+  return detail::OutOfCoreSorter<Device, Key, Value>(arena, config).sort(keys, values, n, scratch_keys,
+                                                                         scratch_values);
+}
+
+/// The least arena capacity with which `out_of_core_sort` of n pairs succeeds under
+/// `config` (its sample stride lowered as far as needed).
+template <class Device, class Key, class Value>
+std::uint64_t out_of_core_sort_min_arena_bytes(std::uint64_t n, const OutOfCoreSortConfig& config = {}) {
+  using Sorter = detail::OutOfCoreSorter<Device, Key, Value>;
+  std::uint64_t best = UINT64_MAX;
+  for (std::uint64_t stride = config.sample_stride; stride >= 1; stride /= 2)
+    best = std::min(best, Sorter::min_bytes(n, stride));
+  return best;
+}
+
+}  // namespace ooc

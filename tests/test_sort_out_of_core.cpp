@@ -1,0 +1,160 @@
+// The out-of-core sort (§5.1) against std::stable_sort on the same pairs, for arenas from
+// the least that works up to everything, and its traffic against the algorithm's bound.
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <numeric>
+#include <random>
+#include <string>
+#include <vector>
+
+#include <ooc/memory.hpp>
+#include <ooc/sort.hpp>
+
+#include "backends.hpp"
+
+namespace {
+
+using Device = ooc::CpuSimtDevice;
+
+enum class Pattern { random64, morton60, all_equal, sorted, reversed, few_distinct, max_keys };
+
+std::vector<std::uint64_t> make_keys(Pattern pattern, std::uint64_t n, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::vector<std::uint64_t> keys(n);
+  for (std::uint64_t i = 0; i < n; ++i) {
+    switch (pattern) {
+      case Pattern::random64: keys[i] = rng(); break;
+      case Pattern::morton60: keys[i] = rng() >> 4; break;
+      case Pattern::all_equal: keys[i] = 0x0123456789ABCDEFull; break;
+      case Pattern::sorted: keys[i] = i * 3; break;
+      case Pattern::reversed: keys[i] = (n - i) * 3; break;
+      case Pattern::few_distinct: keys[i] = rng() % 5; break;
+      case Pattern::max_keys: keys[i] = ~0ull - (rng() % 3); break;
+    }
+  }
+  return keys;
+}
+
+struct Result {
+  ooc::OutOfCoreSortStats stats;
+  std::vector<std::uint64_t> keys;
+  std::vector<std::uint32_t> values;
+};
+
+Result run_sort(const std::vector<std::uint64_t>& input, std::uint64_t capacity, ooc::OutOfCoreSortConfig config,
+                ooc::CpuSimtOptions options) {
+  Device device(options);
+  ooc::DeviceArena<Device> arena(device, capacity);
+  Result r;
+  r.keys = input;
+  r.values.resize(input.size());
+  std::iota(r.values.begin(), r.values.end(), 0u);
+  std::vector<std::uint64_t> scratch_keys(input.size());
+  std::vector<std::uint32_t> scratch_values(input.size());
+  r.stats = ooc::out_of_core_sort(arena, r.keys.data(), r.values.data(), input.size(), scratch_keys.data(),
+                                  scratch_values.data(), config);
+  CHECK(arena.peak() <= arena.capacity());
+  CHECK(arena.used() == 0);
+  CHECK(r.stats.traffic == arena.traffic().total());
+  return r;
+}
+
+void check_against_stable_sort(const std::vector<std::uint64_t>& input, const Result& r) {
+  std::vector<std::uint32_t> order(input.size());
+  std::iota(order.begin(), order.end(), 0u);
+  std::stable_sort(order.begin(), order.end(), [&](std::uint32_t a, std::uint32_t b) { return input[a] < input[b]; });
+  std::vector<std::uint64_t> expected_keys(input.size());
+  for (std::size_t i = 0; i < order.size(); ++i) expected_keys[i] = input[order[i]];
+  REQUIRE(r.keys == expected_keys);
+  REQUIRE(r.values == order);  // stability: equal keys keep their input order
+}
+
+/// Pair bytes the sort must upload: every pair once for its bucket, then once at each
+/// level where its run has a partner.
+std::uint64_t expected_pair_uploads(std::uint64_t n, std::uint64_t bucket) {
+  std::uint64_t pairs = n;
+  for (std::uint64_t width = bucket; width < n; width *= 2)
+    for (std::uint64_t first = 0; first < n; first += 2 * width)
+      if (first + width < n) pairs += std::min(2 * width, n - first);
+  return pairs;
+}
+
+void check_traffic(const Result& r, std::uint64_t n) {
+  const std::uint64_t pair_bytes = sizeof(std::uint64_t) + sizeof(std::uint32_t);
+  // Every pair crosses each way exactly as often as the bucket and merge steps need: the
+  // samples and the sub-arrays of the rank searches are never uploaded again.
+  CHECK(r.stats.traffic.to_device.bytes == expected_pair_uploads(n, r.stats.bucket_pairs) * pair_bytes);
+  CHECK(r.stats.traffic.to_device.bytes <= (1 + r.stats.merge_levels) * n * pair_bytes);
+  CHECK(r.stats.traffic.to_host.bytes >= expected_pair_uploads(n, r.stats.bucket_pairs) * pair_bytes);
+}
+
+}  // namespace
+
+TEST_CASE("out-of-core sort equals std::stable_sort for every pattern, size and arena") {
+  const ooc::CpuSimtOptions options = ooc_test::make_device().options();
+  for (Pattern pattern : {Pattern::random64, Pattern::morton60, Pattern::all_equal, Pattern::sorted,
+                          Pattern::reversed, Pattern::few_distinct, Pattern::max_keys}) {
+    for (std::uint64_t n : {0ull, 1ull, 2ull, 1001ull, 40000ull, 100003ull}) {
+      const auto input = make_keys(pattern, n, n * 7 + std::uint64_t(pattern));
+      ooc::OutOfCoreSortConfig config;
+      config.sample_stride = 512;
+      const std::uint64_t data_bytes = n * 12;
+      const std::uint64_t least = ooc::out_of_core_sort_min_arena_bytes<Device, std::uint64_t, std::uint32_t>(n, config);
+      for (std::uint64_t capacity : {least, least * 2, data_bytes / 4 + least, 4 * data_bytes + (1u << 20)}) {
+        CAPTURE(int(pattern));
+        CAPTURE(n);
+        CAPTURE(capacity);
+        Result r = run_sort(input, capacity, config, options);
+        check_against_stable_sort(input, r);
+        check_traffic(r, n);
+      }
+    }
+  }
+}
+
+TEST_CASE("out-of-core sort: small arenas take the sampled merge, large ones the in-core merge") {
+  const auto input = make_keys(Pattern::few_distinct, 200000, 3);
+  ooc::OutOfCoreSortConfig config;
+  config.sample_stride = 1024;
+  const ooc::CpuSimtOptions options = ooc_test::make_device().options();
+  Result small = run_sort(input, 600 * 1024, config, options);
+  check_against_stable_sort(input, small);
+  CHECK(small.stats.buckets > 4);
+  CHECK(small.stats.sampled_merges > 0);
+  CHECK(small.stats.sampled_rounds > small.stats.sampled_merges);
+  Result big = run_sort(input, 64u << 20, config, options);
+  check_against_stable_sort(input, big);
+  CHECK(big.stats.buckets == 1);
+  CHECK(big.stats.merge_levels == 0);
+  config.bucket_pairs = 30000;  // not a multiple of the stride: rounded down to one
+  Result fits = run_sort(input, 64u << 20, config, options);
+  check_against_stable_sort(input, fits);
+  CHECK(fits.stats.bucket_pairs % fits.stats.sample_stride == 0);
+  CHECK(fits.stats.in_core_merges > 0);
+  CHECK(fits.stats.sampled_merges == 0);
+}
+
+TEST_CASE("out-of-core sort: bit-identical on every device, a too-small arena names the minimum") {
+  const auto input = make_keys(Pattern::morton60, 50000, 11);
+  ooc::OutOfCoreSortConfig config;
+  config.sample_stride = 256;
+  const std::uint64_t least = ooc::out_of_core_sort_min_arena_bytes<Device, std::uint64_t, std::uint32_t>(50000, config);
+  Result reference = run_sort(input, least, config, ooc_test::make_device().options());
+  for (const auto& options : ooc_test::equivalent_device_options()) {
+    Result r = run_sort(input, least + 4096, config, options);
+    CHECK(r.keys == reference.keys);
+    CHECK(r.values == reference.values);
+  }
+  Device device = ooc_test::make_device();
+  ooc::DeviceArena<Device> arena(device, least - 1);
+  std::vector<std::uint64_t> keys = input, scratch(input.size());
+  std::vector<std::uint32_t> values(input.size()), scratch_values(input.size());
+  try {
+    ooc::out_of_core_sort(arena, keys.data(), values.data(), keys.size(), scratch.data(), scratch_values.data(), config);
+    FAIL("a sort in an arena below the minimum must fail");
+  } catch (const ooc::SortArenaTooSmall& e) {
+    CHECK(std::string(e.what()).find(std::to_string(least) + " bytes") != std::string::npos);
+  }
+}
