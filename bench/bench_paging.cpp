@@ -1,6 +1,7 @@
 // Paged gather (out[i] = src[idx[i]]) over random and sequential indices with the device
 // arena at 1/4, 1/16 and 1/64 of the source array, beside the same gather with everything
-// resident (the baseline: one plain kernel over device arrays). Counters: rounds, bytes
+// resident (the baseline: one plain kernel over device arrays), with both eviction
+// policies. Counters: rounds, bytes
 // moved per element (both directions, tables included), modeled PCIe 3.0 transfer time
 // per element, elements/s.
 #include <benchmark/benchmark.h>
@@ -69,7 +70,8 @@ struct ResidentGather {
   }
 };
 
-// Args: sequential (0/1), arena fraction of the source array (1 = everything fits).
+// Args: sequential (0/1), arena fraction of the source array (1 = everything fits),
+// eviction (0 = the paper's, 1 = LRU).
 void BM_paged_gather(benchmark::State& state) {
   const bool sequential = state.range(0) != 0;
   const std::uint64_t fraction = std::uint64_t(state.range(1));
@@ -89,7 +91,7 @@ void BM_paged_gather(benchmark::State& state) {
   PA a_idx(arena, idx.data(), gathers, gathers / small_page, small_page, "idx");
   PA a_out(arena, out.data(), gathers, gathers / small_page, small_page, "out");
   ooc::PagingConfig config;
-  config.eviction = ooc::EvictionPolicy::lru;
+  config.eviction = state.range(2) != 0 ? ooc::EvictionPolicy::lru : ooc::EvictionPolicy::paper;
   ooc::RoundDriver<Device> driver(arena, config);
   ooc::PagingStats stats;
   std::uint64_t rounds = 0, bytes = 0;
@@ -115,8 +117,8 @@ void BM_paged_gather(benchmark::State& state) {
   state.counters["elems/s"] = benchmark::Counter(double(gathers) * iterations, benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_paged_gather)
-    ->ArgNames({"sequential", "arena_fraction"})
-    ->ArgsProduct({{0, 1}, {1, 4, 16, 64}})
+    ->ArgNames({"sequential", "arena_fraction", "lru"})
+    ->ArgsProduct({{0, 1}, {1, 4, 16, 64}, {0, 1}})
     ->Unit(benchmark::kMillisecond);
 
 // The baseline: everything resident, one launch, no paging.
