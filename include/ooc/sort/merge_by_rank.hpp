@@ -54,8 +54,11 @@ OOC_HD OOC_FORCE_INLINE std::uint64_t advance_rank(const Key* run, std::uint64_t
 /// the concatenation [left | right] at position + rank.
 template <class Key, class Value>
 struct MergeByRankKernel {
-  static constexpr std::uint32_t block_threads = 128;
-  static constexpr std::uint32_t items_per_thread = 16;  ///< Consecutive elements a thread places.
+  static constexpr std::uint32_t block_threads = 64;
+  /// Consecutive elements a thread places: its first rank costs a binary search over the
+  /// other run (cache misses on a large run), the others a gallop from the previous rank,
+  /// so long runs amortise the search.
+  static constexpr std::uint32_t items_per_thread = 256;
 
   const Key* left_keys;
   const Value* left_values;
