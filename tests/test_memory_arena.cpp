@@ -6,11 +6,13 @@
 
 #include <ooc/memory/arena.hpp>
 #include <ooc/memory/page_table.hpp>
+#include <ooc/memory/paged_array.hpp>
 
 #include <algorithm>
 #include <cstdint>
 #include <random>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -34,6 +36,19 @@ TEST_CASE("page table entries have the bit layout of Figure 1") {
     CHECK(!pe::in_core(pe::requested_bit | slot));
     CHECK(!pe::modified(pe::requested_bit | pe::in_core_bit | slot));
   }
+}
+
+TEST_CASE("device spans and paged views are plain data, passed to kernels by value") {
+  static_assert(std::is_trivial_v<ooc::DeviceSpan<float>> && std::is_standard_layout_v<ooc::DeviceSpan<float>>);
+  static_assert(std::is_trivial_v<ooc::PagedView<float>> && std::is_standard_layout_v<ooc::PagedView<float>>);
+  ooc::DeviceSpan<int> empty{};
+  CHECK(empty.data == nullptr);
+  CHECK(empty.empty());
+  int storage[8] = {};
+  ooc::DeviceSpan<int> s{storage, 8};
+  CHECK(s.bytes() == 32);
+  CHECK(s.subspan(2, 3).data == storage + 2);
+  CHECK(s.subspan(2, 3).size == 3);
 }
 
 TEST_CASE("arena: overflow errors say requested, free and capacity bytes") {

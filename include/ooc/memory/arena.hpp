@@ -20,10 +20,11 @@
 namespace ooc {
 
 /// A typed piece of device memory, passed to kernels by value. The arena owns the memory.
+/// Plain data (no initialisers), so it may sit in kernel shared storage; `{}` is empty.
 template <class T>
 struct DeviceSpan {
-  T* data = nullptr;       ///< First element, in device memory.
-  std::uint64_t size = 0;  ///< Elements.
+  T* data;             ///< First element, in device memory.
+  std::uint64_t size;  ///< Elements.
 
   /// Element `i` (device code only on a real GPU).
   OOC_HD T& operator[](std::uint64_t i) const { return data[i]; }

@@ -92,7 +92,7 @@ class PageTable {
   DeviceArena<Device>& arena_;
   std::vector<std::uint32_t> entries_;
   std::vector<std::int64_t> slot_pages_;
-  DeviceSpan<std::uint32_t> device_;
+  DeviceSpan<std::uint32_t> device_{};
 };
 
 }  // namespace ooc

@@ -39,11 +39,11 @@ inline constexpr std::uint32_t no_thread = 0xFFFFFFFFu;
 /// The kernel-side view of a paged array: a POD passed by value.
 template <class T>
 struct PagedView {
-  T* pool = nullptr;              ///< Device page slots, slot s at pool + s * page_elements.
-  std::uint32_t* table = nullptr;  ///< Device copy of the page table.
-  std::uint32_t* requester = nullptr;  ///< Focus mode only: per page, the smallest thread that touched it; else null.
-  std::uint64_t size = 0;          ///< Elements of the host array.
-  std::uint32_t page_shift = 0;    ///< log2 of the elements per page.
+  T* pool;                   ///< Device page slots, slot s at pool + s * page_elements.
+  std::uint32_t* table;      ///< Device copy of the page table.
+  std::uint32_t* requester;  ///< Focus mode only: per page, the smallest thread that touched it; else null.
+  std::uint64_t size;        ///< Elements of the host array.
+  std::uint32_t page_shift;  ///< log2 of the elements per page.
 
   /// The page of element `i`.
   OOC_HD std::uint64_t page_of(std::uint64_t i) const { return i >> page_shift; }
@@ -364,8 +364,8 @@ class PagedArray {
   PageTable<Device> table_;
   std::vector<std::uint64_t> stamps_;          // per slot: the stamp of its last upload (LRU)
   std::vector<std::uint32_t> requester_host_;  // per page: host copy of the focus words
-  DeviceSpan<T> pool_;
-  DeviceSpan<std::uint32_t> requester_;
+  DeviceSpan<T> pool_{};
+  DeviceSpan<std::uint32_t> requester_{};
   bool focus_ = false;
 };
 

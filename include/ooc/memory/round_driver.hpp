@@ -72,7 +72,7 @@ struct PagingRound {
   std::uint64_t index = 0;                 ///< Round number, from 0.
   bool focus = false;                      ///< True in a focus round (views carry focus words).
   std::uint64_t threads = 0;               ///< Threads of the run; thread ids are [0, threads).
-  DeviceSpan<std::uint32_t> status;        ///< Per-thread flags: non-zero = still to do; a thread clears its own.
+  DeviceSpan<std::uint32_t> status{};      ///< Per-thread flags: non-zero = still to do; a thread clears its own.
 };
 
 /// Runs kernels over paged arrays in rounds until every thread is done.
@@ -173,8 +173,8 @@ class RoundDriver {
  private:
   struct Buffers {
     DeviceArena<Device>& arena;
-    DeviceSpan<std::uint32_t> status;
-    DeviceSpan<std::uint64_t> counter;
+    DeviceSpan<std::uint32_t> status{};
+    DeviceSpan<std::uint64_t> counter{};
     Buffers(DeviceArena<Device>& a, std::uint64_t threads, const std::string& label) : arena(a) {
       status = arena.template allocate<std::uint32_t>(threads, (label + ".status").c_str());
       try {
