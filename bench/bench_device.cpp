@@ -99,7 +99,9 @@ void BM_gnu_parallel_sort_pairs(benchmark::State& state) {
 }
 
 // y = a*x + y, one item per thread: the least work a kernel can do per byte moved, so
-// what the back end adds (blocks, phases, the launch) shows in full.
+// what the back end adds (blocks, phases, the launch) shows in full. Full blocks take a
+// path without the bounds check (block-uniform, as CUB's full-tile specialisation): on
+// the CPU back end that phase is a branch-free loop the compiler vectorises.
 struct Saxpy {
   static constexpr std::uint32_t block_threads = 256;
   float a;
@@ -108,10 +110,18 @@ struct Saxpy {
   std::uint64_t n;
   template <class Block>
   void operator()(Block& block, ooc::NoShared&) const {
-    block.phase([&](std::uint32_t t) {
-      const std::uint64_t i = block.global_thread(t);
-      if (i < n) y[i] = a * x[i] + y[i];
-    });
+    const std::uint64_t first = block.global_thread(0);
+    if (first + block_threads <= n) {
+      block.phase([&](std::uint32_t t) {
+        const std::uint64_t i = first + t;
+        y[i] = a * x[i] + y[i];
+      });
+    } else {
+      block.phase([&](std::uint32_t t) {
+        const std::uint64_t i = first + t;
+        if (i < n) y[i] = a * x[i] + y[i];
+      });
+    }
   }
 };
 

@@ -11,8 +11,12 @@
 ///     first output slot of the items of digit d in tile b;
 ///  2. `scan.*`: the device exclusive scan of that histogram;
 ///  3. `radix_sort.downsweep`: every tile ranks its items in thread order (per-thread
-///     digit counters in shared storage, scanned across threads per digit) and scatters
-///     them, so items of equal digit keep their order: the pass is stable, and so is the sort.
+///     digit counters in shared storage, scanned across threads per digit, then across
+///     digits), so items of equal digit keep their order: the pass is stable, and so is the
+///     sort. The tile is first sorted locally in shared storage, then each digit's run is
+///     written to its slots in one stretch (CUB's local exchange): on the CPU this keeps
+///     the writes of a tile to 256 sequential runs instead of a scatter, which measured
+///     faster there, and on a GPU it coalesces the stores.
 /// Between 1 and 3, `radix_sort.check` looks at the scanned histogram; when one digit holds
 /// all n items the host skips the scatter (the pass would be the identity), so keys whose
 /// high digits are all equal (60-bit Morton codes in 64-bit words, small ranges) cost one
@@ -27,6 +31,7 @@
 #include <type_traits>
 
 #include "ooc/config.hpp"
+#include "ooc/device/block_scan.hpp"
 #include "ooc/device/block_vote.hpp"
 #include "ooc/device/device_scan.hpp"
 #include "ooc/device/kernel.hpp"
@@ -43,7 +48,7 @@ inline constexpr std::uint32_t radix_digits = 1u << radix_bits;
 /// Threads of a radix sort block.
 inline constexpr std::uint32_t radix_block_threads = 32;
 /// Items each radix thread owns: a contiguous run, ranked in order (stability).
-inline constexpr std::uint32_t radix_items_per_thread = 256;
+inline constexpr std::uint32_t radix_items_per_thread = 128;
 /// Items of one radix tile (one block); fits the 16-bit per-thread counters.
 inline constexpr std::uint64_t radix_tile_items = std::uint64_t(radix_block_threads) * radix_items_per_thread;
 static_assert(radix_tile_items <= 0xFFFFu, "per-thread digit counters are 16-bit");
@@ -118,13 +123,19 @@ struct RadixCheckKernel {
   }
 };
 
-/// Pass 3: ranks every tile's items in thread order and scatters them to their slots.
+/// Pass 3: ranks every tile's items in thread order, sorts the tile locally in shared
+/// storage, and writes each digit's run to its slots.
 template <class Key, class Value>
 struct RadixDownsweepKernel {
   static constexpr std::uint32_t block_threads = radix_block_threads;
+  static constexpr std::uint32_t digits_per_thread = radix_digits / radix_block_threads;
   struct Shared {
-    std::uint16_t rank[radix_block_threads][radix_digits];  ///< Per thread and digit: count, then first rank in the tile.
-    std::uint32_t slot[radix_digits];                      ///< First output slot of this tile's digit d.
+    std::uint16_t rank[radix_block_threads][radix_digits];  ///< Per thread and digit: count, then first rank.
+    std::uint32_t digit_start[radix_digits];  ///< Per digit: its count, then its first index in the sorted tile.
+    std::uint32_t slot_base[radix_digits];    ///< Per digit: output slot of sorted-tile index 0 (mod 2^32).
+    BlockScanStorage<std::uint32_t, radix_block_threads> scan;  ///< Digit counts of each thread's digits.
+    Key staged_keys[radix_tile_items];      ///< The tile, sorted by the digit.
+    Value staged_values[radix_tile_items];  ///< Its values.
   };
   const Key* keys_in;
   const Value* values_in;  ///< Null for a keys-only sort.
@@ -139,6 +150,7 @@ struct RadixDownsweepKernel {
   OOC_HD void operator()(Block& block, Shared& shared) const {
     const std::uint64_t base = std::uint64_t(block.index()) * radix_tile_items;
     const std::uint64_t tiles = block.grid_blocks();
+    const std::uint32_t tile_count = std::uint32_t(n - base < radix_tile_items ? n - base : radix_tile_items);
     // Step 1: each thread counts the digits of its own run.
     block.phase([&](std::uint32_t t) {
       std::uint16_t* mine = shared.rank[t];
@@ -151,39 +163,58 @@ struct RadixDownsweepKernel {
     // gives each thread's first rank among the tile's items of that digit. Thread t owns
     // adjacent digits, so that its walk down the threads' rows reads whole cache lines.
     block.phase([&](std::uint32_t t) {
-      constexpr std::uint32_t per_thread = radix_digits / radix_block_threads;
-      const std::uint32_t first = t * per_thread;
-      std::uint32_t running[per_thread] = {};
+      const std::uint32_t first = t * digits_per_thread;
+      std::uint32_t running[digits_per_thread] = {};
       for (std::uint32_t u = 0; u < radix_block_threads; ++u) {
         std::uint16_t* row = shared.rank[u] + first;
-        for (std::uint32_t k = 0; k < per_thread; ++k) {
+        for (std::uint32_t k = 0; k < digits_per_thread; ++k) {
           const std::uint32_t c = row[k];
           row[k] = std::uint16_t(running[k]);
           running[k] += c;
         }
       }
-      for (std::uint32_t k = 0; k < per_thread; ++k)
-        shared.slot[first + k] = scanned[std::uint64_t(first + k) * tiles + block.index()];
+      std::uint32_t sum = 0;
+      for (std::uint32_t k = 0; k < digits_per_thread; ++k) {
+        shared.digit_start[first + k] = running[k];
+        sum += running[k];
+      }
+      shared.scan.items[t] = sum;
     });
-    // Step 3: each thread scatters its run in order.
+    // Step 3: an exclusive scan over digits gives each digit's start in the sorted tile.
+    block_exclusive_scan(block, shared.scan, Plus{}, 0u);
+    block.phase([&](std::uint32_t t) {
+      const std::uint32_t first = t * digits_per_thread;
+      std::uint32_t start = shared.scan.items[t];
+      for (std::uint32_t k = 0; k < digits_per_thread; ++k) {
+        const std::uint32_t d = first + k;
+        const std::uint32_t count = shared.digit_start[d];
+        shared.digit_start[d] = start;
+        shared.slot_base[d] = scanned[std::uint64_t(d) * tiles + block.index()] - start;
+        start += count;
+      }
+    });
+    // Step 4: each thread moves its run, in order, to its ranks in the sorted tile.
     block.phase([&](std::uint32_t t) {
       std::uint16_t* mine = shared.rank[t];
       std::uint64_t begin, end;
       radix_run(base, t, n, begin, end);
-      if (values_in != nullptr) {
-        for (std::uint64_t i = begin; i < end; ++i) {
-          const Key k = keys_in[i];
-          const std::uint32_t d = std::uint32_t((k >> shift) & mask);
-          const std::uint32_t slot = shared.slot[d] + mine[d]++;
-          keys_out[slot] = k;
-          values_out[slot] = values_in[i];
-        }
-      } else {
-        for (std::uint64_t i = begin; i < end; ++i) {
-          const Key k = keys_in[i];
-          const std::uint32_t d = std::uint32_t((k >> shift) & mask);
-          keys_out[shared.slot[d] + mine[d]++] = k;
-        }
+      for (std::uint64_t i = begin; i < end; ++i) {
+        const Key k = keys_in[i];
+        const std::uint32_t d = std::uint32_t((k >> shift) & mask);
+        const std::uint32_t local = shared.digit_start[d] + mine[d]++;
+        shared.staged_keys[local] = k;
+        if (values_in != nullptr) shared.staged_values[local] = values_in[i];
+      }
+    });
+    // Step 5: the sorted tile goes out, each digit's run to consecutive slots.
+    block.phase([&](std::uint32_t t) {
+      const std::uint32_t begin = t * radix_items_per_thread;
+      const std::uint32_t end = begin + radix_items_per_thread < tile_count ? begin + radix_items_per_thread : tile_count;
+      for (std::uint32_t j = begin; j < end; ++j) {
+        const Key k = shared.staged_keys[j];
+        const std::uint32_t slot = shared.slot_base[std::uint32_t((k >> shift) & mask)] + j;
+        keys_out[slot] = k;
+        if (values_in != nullptr) values_out[slot] = shared.staged_values[j];
       }
     });
   }
@@ -215,6 +246,8 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   static_assert(std::is_same_v<Key, std::uint32_t> || std::is_same_v<Key, std::uint64_t>,
                 "radix sort keys are 32- or 64-bit unsigned integers");
   static_assert(std::is_trivially_copyable_v<Value>, "radix sort values are plain data");
+  static_assert(sizeof(Value) <= 8, "radix sort values are at most 8 bytes (the tile is staged in shared storage); "
+                                    "sort indices and gather larger values");
   constexpr int key_bits = int(sizeof(Key) * 8);
   if (begin_bit < 0 || end_bit > key_bits || begin_bit > end_bit)
     throw std::invalid_argument(std::string("ooc: ") + name + ": bits [" + std::to_string(begin_bit) + ", " +
