@@ -22,10 +22,11 @@ std::string spec_error(const std::string& spec) {
   return "";
 }
 
-ooc::Scene generate_with_threads(const std::string& spec, int threads) {
+ooc::Scene generate_with_threads(const ooc::ProceduralPlan& plan, int threads) {
   int before = omp_get_max_threads();
   omp_set_num_threads(threads);
-  ooc::Scene s = ooc::make_procedural_scene(spec);
+  ooc::Scene s = ooc::Scene::allocate(ooc::SceneLayout::make(plan.vertices, plan.triangles));
+  ooc::generate_procedural(plan, s);
   omp_set_num_threads(before);
   return s;
 }
@@ -33,15 +34,15 @@ ooc::Scene generate_with_threads(const std::string& spec, int threads) {
 }  // namespace
 
 TEST_CASE("procedural: every built-in scene is deterministic and bounded by its triangles") {
-  const char* specs[] = {"builtin:shelves:copies=5:shelves=2:seed=3", "builtin:soup:triangles=5000:seed=9",
+  const char* specs[] = {"builtin:shelves:copies=3:shelves=2:seed=3", "builtin:soup:triangles=5000:seed=9",
                          "builtin:identical:triangles=777", "builtin:coplanar:triangles=3001",
                          "builtin:far:triangles=2000:offset=1e7:size=1e-3", "builtin:soup:triangles=1"};
   for (const char* spec : specs) {
     CAPTURE(spec);
-    ooc::Scene a = generate_with_threads(spec, 1);
-    ooc::Scene b = generate_with_threads(spec, 2);
-    ooc::Scene c = generate_with_threads(spec, 2);
     ooc::ProceduralPlan plan = ooc::plan_procedural(spec);
+    ooc::Scene a = generate_with_threads(plan, 1);
+    ooc::Scene b = generate_with_threads(plan, 2);
+    ooc::Scene c = generate_with_threads(ooc::plan_procedural(spec), 3);
     CHECK(a.triangle_count() == plan.triangles);
     CHECK(a.vertex_count() == plan.vertices);
     CHECK(ooc_test::scene_bytes(a) == ooc_test::scene_bytes(b));

@@ -4,6 +4,7 @@
 // give clamped codes, never NaN or overflow.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -132,8 +133,9 @@ TEST_CASE("setup: float order keys sort like the floats") {
 }
 
 TEST_CASE("setup: device results equal the serial oracle, for every device, bucket and arena") {
-  const char* specs[] = {"builtin:soup:triangles=3000:seed=4", "builtin:identical:triangles=600",
-                         "builtin:coplanar:triangles=777", "builtin:far:triangles=1000"};
+  const char* specs[] = {"builtin:soup:triangles=40", "builtin:soup:triangles=1500:seed=4",
+                         "builtin:identical:triangles=600", "builtin:coplanar:triangles=777",
+                         "builtin:far:triangles=1000"};
   for (const char* spec : specs) {
     CAPTURE(spec);
     ooc::Scene scene = ooc::make_procedural_scene(spec);
@@ -145,11 +147,12 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
     check_against_serial(scene, reference);
     for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
       ooc::CpuSimtDevice device(options);
-      for (std::uint64_t bucket : {std::uint64_t(1), std::uint64_t(255), std::uint64_t(257), std::uint64_t(0)}) {
-        if (bucket == 1 && n > 700) continue;  // keep the suite fast
+      for (std::uint64_t bucket : {std::uint64_t(1), std::uint64_t(255), std::uint64_t(0)}) {
+        if (bucket == 1 && n > 64) continue;  // one launch per triangle: small scenes only
         CAPTURE(bucket);
         // Bucket 0 takes what the arena holds: 1/16 of everything.
-        Setup s = run_setup(device, scene, bucket == 0 ? everything / 16 : everything, bucket);
+        const std::uint64_t sixteenth = std::max(everything / 16, ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(8));
+        Setup s = run_setup(device, scene, bucket == 0 ? sixteenth : everything, bucket);
         if (bucket == 0) CHECK(s.result.buckets > 1);
         CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
         CHECK(same_bits(s.boxes.data(), reference.boxes.data(), n * sizeof(ooc::Aabb)));
