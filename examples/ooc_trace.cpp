@@ -37,7 +37,7 @@ struct PagedGather {
 int main(int argc, char** argv) {
   CLI::App app{"ooc_trace: out-of-core HLBVH construction and path tracing"};
   int threads = 0;
-  std::string arena_text = "4MiB", eviction = "paper";
+  std::string arena_text = "4MiB", eviction = "lru";
   std::uint64_t elements = 1u << 22, gathers = 1u << 18;
   std::uint32_t page = ooc::default_page_elements;
   app.add_option("--threads", threads, "OpenMP threads (0 = default)")->check(CLI::NonNegativeNumber);
@@ -47,7 +47,10 @@ int main(int argc, char** argv) {
       ->check(CLI::PositiveNumber);
   app.add_option("--gathers", gathers, "gathers (threads) of the demo")->capture_default_str()
       ->check(CLI::Range(std::uint64_t(1), std::uint64_t(0xFFFFFFFEu)));
-  app.add_option("--eviction", eviction, "eviction policy")->check(CLI::IsMember({"paper", "lru"}))
+  app.add_option("--eviction", eviction,
+                 "eviction policy: lru keeps pages resident across rounds; paper reuses the previous "
+                 "round's slots (§4), which thrashes on random gathers")
+      ->check(CLI::IsMember({"paper", "lru"}))
       ->capture_default_str();
   std::uint64_t arena_bytes = 0;
   try {
