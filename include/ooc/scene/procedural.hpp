@@ -219,7 +219,8 @@ inline void generate_procedural(const ProceduralPlan& plan, Scene& out) {
     const double unit = extent > 0 ? 1.0 / extent : 1.0;
     const double cx = 0.5 * (double(mb.lo.x) + mb.hi.x), cz = 0.5 * (double(mb.lo.z) + mb.hi.z), by = mb.lo.y;
     const std::uint64_t per_shelf = (plan.count + plan.shelves - 1) / plan.shelves;
-    const double cell = 1.25, rise = 1.4, board = 0.05, margin = 0.5;
+    // A cell is wider than a turned copy's footprint (at most sqrt(2) of a unit cube).
+    const double cell = 1.5, rise = 1.4, board = 0.05, margin = 0.5;
     const Vec3f room_lo{0.0f, 0.0f, 0.0f};
     const Vec3f room_hi{float(2 * margin + cell * double(per_shelf)), float(rise * double(plan.shelves) + margin), 2.0f};
     detail::write_box(pos, idx, ib, 0, 0, room_lo, room_hi, true);

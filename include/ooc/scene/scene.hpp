@@ -223,10 +223,13 @@ class Scene {
   /// `no_index` when all are good.
   std::uint64_t first_bad_triangle() const {
     const TriangleView v = view();
-    for (std::uint64_t t = 0; t < v.triangle_count; ++t)
+    const std::int64_t n = std::int64_t(v.triangle_count);
+    std::uint64_t first = no_index;
+#pragma omp parallel for schedule(static) reduction(min : first)
+    for (std::int64_t t = 0; t < n; ++t)
       for (std::uint32_t c = 0; c < 3; ++c)
-        if (v.vertex_index(t, c) >= v.vertex_count) return t;
-    return no_index;
+        if (v.vertex_index(std::uint64_t(t), c) >= v.vertex_count) first = std::uint64_t(t) < first ? std::uint64_t(t) : first;
+    return first;
   }
 
  private:
