@@ -172,7 +172,10 @@ inline const char* check_coordinate(const char* begin, const char* end) {
   const char* p = begin;
   if (p < end && (*p == '+' || *p == '-')) ++p;
   const char* digits = p;
+  while (p < end && *p == '0') ++p;
+  const char* significant = p;
   while (p < end && *p >= '0' && *p <= '9') ++p;
+  const long integer_digits = long(p - significant);  // without leading zeros
   bool mantissa = p > digits;
   if (p < end && *p == '.') {
     ++p;
@@ -186,14 +189,22 @@ inline const char* check_coordinate(const char* begin, const char* end) {
     if (word.find("nan") != std::string::npos || word.find("inf") != std::string::npos) return "non-finite coordinate";
     return "unreadable coordinate";
   }
+  long exponent = 0;
   if (p < end && (*p == 'e' || *p == 'E')) {
     ++p;
+    bool negative = p < end && *p == '-';
     if (p < end && (*p == '+' || *p == '-')) ++p;
     const char* exp = p;
-    while (p < end && *p >= '0' && *p <= '9') ++p;
+    while (p < end && *p >= '0' && *p <= '9') {
+      if (exponent < 100000) exponent = exponent * 10 + (*p - '0');
+      ++p;
+    }
     if (p == exp) return "unreadable coordinate";
+    if (negative) exponent = -exponent;
   }
   if (p != end) return "unreadable coordinate";
+  // Below 10^38 the value is finite in float (FLT_MAX ~ 3.4e38): skip the slow strtof.
+  if (integer_digits + exponent <= 38) return nullptr;
   std::string token(begin, end);
   float f = std::strtof(token.c_str(), nullptr);
   if (!std::isfinite(f)) return "coordinate out of float range";
