@@ -125,3 +125,21 @@ TEST_CASE("procedural: bad names, keys and values give errors that list what exi
   nowhere.data_dir = "/nonexistent/folder";
   CHECK_THROWS_AS(ooc::plan_procedural("builtin:shelves", nowhere), std::runtime_error);
 }
+
+TEST_CASE("procedural: a 64-bit index layout holds the same triangles") {
+  for (const char* spec : {"builtin:shelves:copies=2", "builtin:soup:triangles=500", "builtin:identical:triangles=9"}) {
+    CAPTURE(spec);
+    ooc::ProceduralPlan plan = ooc::plan_procedural(spec);
+    ooc::Scene narrow = ooc::Scene::allocate(ooc::SceneLayout::make(plan.vertices, plan.triangles));
+    ooc::Scene wide = ooc::Scene::allocate(ooc::SceneLayout::make(plan.vertices, plan.triangles, 0, 0, 0, true));
+    ooc::generate_procedural(plan, narrow);
+    ooc::generate_procedural(plan, wide);
+    CHECK(wide.index_bytes() == 8);
+    CHECK(ooc_test::triangle_corners(wide) == ooc_test::triangle_corners(narrow));
+    CHECK(wide.bounds() == narrow.bounds());
+  }
+  // A layout that does not match the plan is refused.
+  ooc::Scene wrong = ooc::Scene::allocate(ooc::SceneLayout::make(3, 2));
+  CHECK_THROWS_AS(ooc::generate_procedural(ooc::plan_procedural("builtin:identical:triangles=3"), wrong),
+                  std::invalid_argument);
+}
