@@ -143,6 +143,14 @@ TEST_CASE("radix sort: keys only") {
     if (n > 0) CHECK(temp.size() < ooc::device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(n));
     ooc::device_radix_sort_keys(device, keys.data(), n, temp.data(), temp.size());
     CHECK(keys == expected);
+    // Null values through the pairs entry point sort the keys alone.
+    keys = make_keys<std::uint64_t>(Keys::random, n, 2);
+    expected = keys;
+    std::sort(expected.begin(), expected.end());
+    Temp pair_temp(ooc::device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(n));
+    ooc::device_radix_sort_pairs(device, keys.data(), static_cast<std::uint32_t*>(nullptr), n, pair_temp.data(),
+                                 pair_temp.size());
+    CHECK(keys == expected);
   }
 }
 

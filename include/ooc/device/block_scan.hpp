@@ -8,9 +8,10 @@
 ///     std::uint32_t total = ooc::block_exclusive_scan(block, shared.scan, ooc::Plus{}, 0u);
 ///     block.phase([&](std::uint32_t t) { use(shared.scan.items[t]); });   // prefix of t
 ///
-/// Blelloch's work-efficient up-sweep/down-sweep [Ble90] over a fixed tree in
-/// 2*log2(BlockThreads)-1 phases: the op need only be associative (thread order is kept),
-/// and the association is the same on every back end, so float scans are bit-identical.
+/// Blelloch's work-efficient up-sweep/down-sweep ("Prefix Sums and Their Applications",
+/// 1990) over a fixed tree in 2*log2(BlockThreads)-1 phases: the op need only be
+/// associative (thread order is kept), and the association is the same on every back end,
+/// so float scans are bit-identical.
 #pragma once
 
 #include <cstdint>

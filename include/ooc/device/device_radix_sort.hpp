@@ -3,7 +3,8 @@
 /// trivially copyable value), 8-bit digits, over the key bits [begin_bit, end_bit). The
 /// in-core sort of the paper's buckets (§5.1) and of every bucket merge.
 ///
-/// Each digit pass is three launches, as [MG16] without the decoupled look-back (which
+/// Each digit pass is three launches, as in Merrill and Grimshaw, "High Performance and
+/// Scalable Radix Sorting" (2011), not the one-sweep decoupled look-back (which
 /// needs blocks to wait on one another, a forward-progress guarantee the CPU back end
 /// does not give):
 ///  1. `radix_sort.upsweep`: every tile counts its digits into a digit-major histogram
@@ -256,9 +257,10 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   if (n > radix_sort_max_items)
     throw std::length_error(std::string("ooc: ") + name + " sorts at most 2^32-1 items, asked for " +
                             std::to_string(n));
-  constexpr bool with_values = !std::is_same_v<Value, NoValue>;
+  constexpr bool typed_values = !std::is_same_v<Value, NoValue>;
   const std::size_t needed =
-      with_values ? device_radix_sort_temp_bytes<Key, Value>(n) : device_radix_sort_temp_bytes<Key, void>(n);
+      typed_values ? device_radix_sort_temp_bytes<Key, Value>(n) : device_radix_sort_temp_bytes<Key, void>(n);
+  const bool with_values = typed_values && values != nullptr;  // null values: sort the keys alone
   require_temp_bytes(name, needed, temp, temp_bytes);
   if (n <= 1 || begin_bit == end_bit) return;
 
@@ -267,7 +269,8 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   const std::uint64_t histogram_items = std::uint64_t(radix_digits) * tiles;
   TempCarver carver(temp);
   Key* keys_alt = carver.template take<Key>(n);
-  Value* values_alt = with_values ? carver.template take<Value>(n) : nullptr;
+  Value* values_alt = typed_values ? carver.template take<Value>(n) : nullptr;
+  if (!with_values) values_alt = nullptr;
   std::uint32_t* histogram = carver.template take<std::uint32_t>(histogram_items);
   std::uint32_t* trivial = carver.template take<std::uint32_t>(1);
   void* scan_temp = carver.rest();

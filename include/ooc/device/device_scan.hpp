@@ -1,8 +1,9 @@
 /// \file
-/// Device-wide exclusive scan of any length, by reduce-then-scan over tiles [MG16]: one
-/// kernel reduces every tile to its sum, the tile sums are scanned (the same algorithm,
-/// recursively, inside the caller's temporary buffer), and a second kernel scans every
-/// tile again starting from its tile's prefix. Thread order is fixed inside a tile
+/// Device-wide exclusive scan of any length, by reduce-then-scan over tiles (Merrill and
+/// Grimshaw, "Parallel Scan for Stream Architectures", 2009): one kernel reduces every
+/// tile to its sum, the tile sums are scanned (the same algorithm, recursively, inside the
+/// caller's temporary buffer), and a second kernel scans every tile again starting from
+/// its tile's prefix. Thread order is fixed inside a tile
 /// (each thread owns a contiguous run of items, then a `block_exclusive_scan` over
 /// threads), so the association and the result are the same on every back end.
 ///

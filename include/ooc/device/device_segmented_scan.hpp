@@ -7,7 +7,7 @@
 ///
 /// It is the plain tile scan over (flag, value) pairs with the segmented operator
 /// (f1, a) . (f2, b) = (f1 | f2, f2 ? b : a op b), which is associative whenever `op` is
-/// [Ble90], so it inherits the fixed association and determinism of `device_scan.hpp`.
+/// (Blelloch 1990), so it inherits the fixed association and determinism of `device_scan.hpp`.
 #pragma once
 
 #include <cstddef>
