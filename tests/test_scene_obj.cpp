@@ -133,6 +133,8 @@ TEST_CASE("obj: non-finite and unreadable vertices are skipped, and so are faces
   CHECK(s.counts.faces == 6);
   CHECK(s.counts.first_problem.find("t.obj:2:") != std::string::npos);
   CHECK(s.counts.first_problem.find("non-finite") != std::string::npos);
+  CHECK(ooc::describe_skips(s.counts).rfind("ooc: skipped 7 vertices and 3 faces (first: ", 0) == 0);
+  CHECK(ooc::describe_skips(ooc::IngestCounts{}).empty());
   REQUIRE(s.scene.vertex_count() == 4);
   REQUIRE(s.scene.triangle_count() == 3);
   std::vector<std::uint64_t> idx;

@@ -83,6 +83,10 @@ TEST_CASE("procedural: shelves copy the model without instancing, any model file
   ooc::Aabb room = view.triangle_bounds(0);
   for (int t = 1; t < 12; ++t) room.grow(view.triangle_bounds(std::uint64_t(t)));
   CHECK(room == s.bounds());
+  // The suggested camera is inside the room, in front of the shelves, looking at them.
+  CHECK(room.contains(plan.eye));
+  CHECK(plan.eye.z > plan.target.z);
+  CHECK(plan.target.z == 1.0f);
   ooc::Scene cows = ooc::make_procedural_scene("builtin:shelves:copies=3:model=" + std::string(OOC_MODELS_DIR) + "/cow.obj");
   CHECK(cows.triangle_count() == 12 + 36 + 3 * 5804);
   // The default scene of ooc_trace is about a million triangles.

@@ -56,6 +56,10 @@ struct ProceduralPlan {
   double size = 0;                ///< Triangle size (soup, coplanar, far).
   double offset = 0;              ///< Distance from the origin (far).
   std::shared_ptr<const Scene> model;  ///< The copied model (shelves only).
+  /// A camera position that sees the whole scene (for shelves: inside the closed room, in
+  /// front of the shelf wall; for the open scenes: outside their bounds on +z).
+  Vec3f eye{0, 0, 0};
+  Vec3f target{0, 0, 0};  ///< Where that camera looks.
 };
 
 namespace detail {
@@ -72,6 +76,16 @@ inline std::uint64_t procedural_hash(std::uint64_t seed, std::uint64_t index, st
 inline float procedural_u01(std::uint64_t seed, std::uint64_t index, std::uint64_t stream) {
   return float(procedural_hash(seed, index, stream) >> 40) * (1.0f / 16777216.0f);
 }
+
+// Geometry of the shelves scene, in units of one copy (a unit cell).
+struct Shelves {
+  static constexpr double cell = 1.5;     // width per copy, more than a turned copy's footprint (sqrt 2)
+  static constexpr double rise = 1.4;     // height per shelf
+  static constexpr double board = 0.05;   // board thickness
+  static constexpr double margin = 0.5;   // room margin around the shelves
+  static double width(std::uint64_t per_shelf) { return 2 * margin + cell * double(per_shelf); }
+  static double height(std::uint64_t shelves) { return rise * double(shelves) + margin; }
+};
 
 struct BuiltinInfo {
   const char* name;
@@ -182,6 +196,13 @@ inline ProceduralPlan plan_procedural(const std::string& text, const ProceduralO
     }
     plan.model = std::make_shared<const Scene>(load_obj(path).scene);
     // A room, one board per shelf, and the copies.
+    {
+      const std::uint64_t per_shelf = (plan.count + plan.shelves - 1) / plan.shelves;
+      const float w = float(detail::Shelves::width(per_shelf)), h = float(detail::Shelves::height(plan.shelves));
+      const float depth = 2.0f + std::fmax(w, h);
+      plan.eye = {0.5f * w, 0.5f * h, depth - 0.05f};
+      plan.target = {0.5f * w, 0.5f * h, 1.0f};
+    }
     plan.vertices = 8 + 8 * plan.shelves + plan.count * plan.model->vertex_count();
     plan.triangles = 12 + 12 * plan.shelves + plan.count * plan.model->triangle_count();
   } else {
@@ -191,6 +212,9 @@ inline ProceduralPlan plan_procedural(const std::string& text, const ProceduralO
     if (!(plan.size > 0)) throw std::invalid_argument("ooc: " + text + ": size must be positive");
     plan.triangles = plan.count;
     plan.vertices = plan.name == "identical" ? 3 : 3 * plan.count;
+    const float base = plan.name == "far" ? float(plan.offset) : 0.0f;
+    plan.target = {base + 0.5f, base + 0.5f, plan.name == "coplanar" ? 0.0f : base + 0.5f};
+    plan.eye = {plan.target.x, plan.target.y, plan.target.z + 2.5f};
   }
   return plan;
 }
@@ -219,10 +243,13 @@ inline void generate_procedural(const ProceduralPlan& plan, Scene& out) {
     const double unit = extent > 0 ? 1.0 / extent : 1.0;
     const double cx = 0.5 * (double(mb.lo.x) + mb.hi.x), cz = 0.5 * (double(mb.lo.z) + mb.hi.z), by = mb.lo.y;
     const std::uint64_t per_shelf = (plan.count + plan.shelves - 1) / plan.shelves;
-    // A cell is wider than a turned copy's footprint (at most sqrt(2) of a unit cube).
-    const double cell = 1.5, rise = 1.4, board = 0.05, margin = 0.5;
+    using G = detail::Shelves;
+    const double cell = G::cell, rise = G::rise, board = G::board, margin = G::margin;
     const Vec3f room_lo{0.0f, 0.0f, 0.0f};
-    const Vec3f room_hi{float(2 * margin + cell * double(per_shelf)), float(rise * double(plan.shelves) + margin), 2.0f};
+    // The room extends in +z in front of the shelves, so that a camera inside it sees the
+    // whole shelf wall (`ProceduralPlan::eye`).
+    const float room_w = float(G::width(per_shelf)), room_h = float(G::height(plan.shelves));
+    const Vec3f room_hi{room_w, room_h, 2.0f + std::fmax(room_w, room_h)};
     detail::write_box(pos, idx, ib, 0, 0, room_lo, room_hi, true);
     for (std::uint64_t s = 0; s < plan.shelves; ++s) {
       float y = float(rise * double(s) + 0.2);

@@ -248,4 +248,15 @@ struct IngestCounts {
   std::string first_problem;           ///< Where the first skip happened ("file:line: why"), or empty.
 };
 
+/// One line for stderr about what ingest skipped ("" when nothing was):
+/// "ooc: skipped 2 vertices and 3 faces (first: FILE:LINE: why)".
+inline std::string describe_skips(const IngestCounts& c) {
+  if (c.skipped_vertices == 0 && c.skipped_faces == 0) return "";
+  std::string line = "ooc: skipped " + std::to_string(c.skipped_vertices) +
+                     (c.skipped_vertices == 1 ? " vertex and " : " vertices and ") + std::to_string(c.skipped_faces) +
+                     (c.skipped_faces == 1 ? " face" : " faces");
+  if (!c.first_problem.empty()) line += " (first: " + c.first_problem + ")";
+  return line;
+}
+
 }  // namespace ooc
