@@ -1,8 +1,17 @@
 find_package(benchmark CONFIG REQUIRED)
+# Embree is the baseline of the bvh benchmarks (never a dependency of ooc::ooc).
+find_package(embree 3 CONFIG REQUIRED)
 # One Google Benchmark binary per bench/bench_*.cpp.
 file(GLOB OOC_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
 foreach(source ${OOC_BENCH_SOURCES})
   get_filename_component(name ${source} NAME_WE)
   add_executable(${name} ${source})
   target_link_libraries(${name} PRIVATE ooc::ooc ooc_build_flags benchmark::benchmark)
+endforeach()
+# Benchmarks that build Embree trees share the tests' helper (tests/embree_trees.hpp).
+foreach(name bench_bvh_reference)
+  if(TARGET ${name})
+    target_link_libraries(${name} PRIVATE embree)
+    target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+  endif()
 endforeach()

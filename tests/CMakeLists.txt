@@ -1,10 +1,13 @@
 find_package(doctest CONFIG REQUIRED)
+# Embree builds the reference trees and closest hits the tests compare against (a test
+# dependency only: ooc::ooc never links it).
+find_package(embree 3 CONFIG REQUIRED)
 
 # One doctest binary over every tests/test_*.cpp; each test source runs on every back end
 # through tests/backends.hpp.
 file(GLOB OOC_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 add_executable(ooc_tests main.cpp ${OOC_TEST_SOURCES})
-target_link_libraries(ooc_tests PRIVATE ooc::ooc ooc_build_flags doctest::doctest)
+target_link_libraries(ooc_tests PRIVATE ooc::ooc ooc_build_flags doctest::doctest embree)
 target_include_directories(ooc_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(ooc_tests PRIVATE OOC_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                              OOC_MODELS_DIR="${PROJECT_SOURCE_DIR}/../shared/models")

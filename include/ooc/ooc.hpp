@@ -7,3 +7,4 @@
 #include "ooc/memory.hpp"
 #include "ooc/sort.hpp"
 #include "ooc/scene.hpp"
+#include "ooc/bvh.hpp"

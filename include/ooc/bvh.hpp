@@ -1,0 +1,10 @@
+/// \file
+/// The bvh layer (§5.2): the canonical tree form and its checksum, the in-core reference
+/// binary radix tree builder, the validator and the SAH cost — the oracles the
+/// out-of-core HLBVH builder is tested and measured against.
+#pragma once
+
+#include "ooc/bvh/reference_builder.hpp"
+#include "ooc/bvh/sah.hpp"
+#include "ooc/bvh/tree.hpp"
+#include "ooc/bvh/validate.hpp"
