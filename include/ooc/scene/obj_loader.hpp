@@ -59,7 +59,7 @@ namespace detail {
 /// line), in large chunks; strips a UTF-8 byte order mark; rejects bytes no text file has.
 class ObjLineReader {
  public:
-  ObjLineReader(const std::string& path) : path_(path), file_(std::fopen(path.c_str(), "rb")) {
+  explicit ObjLineReader(const std::string& path) : path_(path), file_(std::fopen(path.c_str(), "rb")) {
     if (file_ == nullptr) throw std::runtime_error("ooc: " + path + ": cannot open (" + std::strerror(errno) + ")");
     buffer_.resize(1 << 20);
   }
