@@ -173,3 +173,20 @@ TEST_CASE("cache: the checksum is the same for any thread count and sees every b
   }
   CHECK(ooc::scene_cache_checksum(data.data(), data.size() - 1) != one);
 }
+
+TEST_CASE("cache: a writer that never finishes leaves no file behind") {
+  TempDir dir;
+  const std::string path = dir.file("abandoned.oocscene");
+  {
+    ooc::SceneCacheWriter writer(path, ooc::scene_cache_layout(3, 1));
+    CHECK(std::filesystem::exists(path + ".partial"));
+  }
+  CHECK_FALSE(std::filesystem::exists(path + ".partial"));
+  CHECK_FALSE(std::filesystem::exists(path));
+  // A procedural scene whose model cannot be found fails before any file is made.
+  ooc::SceneLoadOptions options;
+  options.write_cache = path;
+  options.procedural.data_dir = dir.file("nowhere");
+  CHECK_THROWS(ooc::load_scene("builtin:shelves", options));
+  CHECK_FALSE(std::filesystem::exists(path + ".partial"));
+}

@@ -114,6 +114,17 @@ class SceneCacheWriter {
     storage_ = MappedFileStorage::create(path_ + ".partial", layout.total_bytes);
     scene_ = Scene(storage_, layout, Aabb::empty());
   }
+  /// Removes the partial file when `finish` was never reached (an exception while filling).
+  ~SceneCacheWriter() {
+    if (!finished_) {
+      scene_ = Scene();
+      storage_.reset();
+      std::remove((path_ + ".partial").c_str());
+    }
+  }
+  SceneCacheWriter(const SceneCacheWriter&) = delete;
+  SceneCacheWriter& operator=(const SceneCacheWriter&) = delete;
+
   /// The scene to fill (positions, indices, ...; bounds via `Scene::set_bounds`).
   Scene& scene() { return scene_; }
 
@@ -147,6 +158,7 @@ class SceneCacheWriter {
     storage_->flush();
     if (std::rename((path_ + ".partial").c_str(), path_.c_str()) != 0)
       throw std::runtime_error("ooc: " + path_ + ": cannot rename the finished cache into place");
+    finished_ = true;
     return scene_;
   }
 
@@ -154,6 +166,7 @@ class SceneCacheWriter {
   std::string path_;
   std::shared_ptr<MappedFileStorage> storage_;
   Scene scene_;
+  bool finished_ = false;
 };
 
 /// Writes `scene` to a cache file at `path` (replacing it when it exists).
