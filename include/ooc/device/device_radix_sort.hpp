@@ -47,9 +47,9 @@ inline constexpr std::uint32_t radix_bits = 8;
 /// Digit values of one pass.
 inline constexpr std::uint32_t radix_digits = 1u << radix_bits;
 /// Threads of a radix sort block.
-inline constexpr std::uint32_t radix_block_threads = 32;
+inline constexpr std::uint32_t radix_block_threads = 16;
 /// Items each radix thread owns: a contiguous run, ranked in order (stability).
-inline constexpr std::uint32_t radix_items_per_thread = 128;
+inline constexpr std::uint32_t radix_items_per_thread = 256;
 /// Items of one radix tile (one block); fits the 16-bit per-thread counters.
 inline constexpr std::uint64_t radix_tile_items = std::uint64_t(radix_block_threads) * radix_items_per_thread;
 static_assert(radix_tile_items <= 0xFFFFu, "per-thread digit counters are 16-bit");
