@@ -56,7 +56,9 @@ struct EmbreeInner {
 struct EmbreeLeaf {
   std::uint32_t leaf;  // 1
   std::uint32_t count;
-  std::uint32_t prims[1];  // `count` entries allocated
+  // The `count` primitive ids follow the header in the same allocation.
+  std::uint32_t* prims() { return reinterpret_cast<std::uint32_t*>(this + 1); }
+  const std::uint32_t* prims() const { return reinterpret_cast<const std::uint32_t*>(this + 1); }
 };
 
 inline void* embree_create_node(RTCThreadLocalAllocator alloc, unsigned int child_count, void*) {
@@ -81,7 +83,7 @@ inline void* embree_create_leaf(RTCThreadLocalAllocator alloc, const RTCBuildPri
   EmbreeLeaf* leaf = static_cast<EmbreeLeaf*>(p);
   leaf->leaf = 1;
   leaf->count = std::uint32_t(count);
-  for (size_t i = 0; i < count; ++i) leaf->prims[i] = prims[i].primID;
+  for (size_t i = 0; i < count; ++i) leaf->prims()[i] = prims[i].primID;
   return leaf;
 }
 
@@ -156,7 +158,7 @@ inline EmbreeTree build_embree_tree(RTCDevice device, const ooc::Aabb* boxes, st
       const detail::EmbreeLeaf* leaf = static_cast<const detail::EmbreeLeaf*>(item.ptr);
       node.first = out.order.size();
       node.count = leaf->count;
-      for (std::uint32_t i = 0; i < leaf->count; ++i) out.order.push_back(leaf->prims[i]);
+      for (std::uint32_t i = 0; i < leaf->count; ++i) out.order.push_back(leaf->prims()[i]);
     }
     nodes.push_back(node);
     if (item.parent != ooc::bvh_no_node) (item.right ? nodes[item.parent].right : nodes[item.parent].left) = at;

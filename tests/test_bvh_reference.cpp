@@ -295,3 +295,29 @@ TEST_CASE("bvh reference: the bunny's Morton codes from the device setup stage")
     CHECK(sah > 1.0);
   }
 }
+
+TEST_CASE("bvh reference: identical, coplanar and far procedural scenes") {
+  for (const char* spec : {"builtin:identical:triangles=3000", "builtin:coplanar:triangles=4000",
+                           "builtin:far:triangles=3000", "builtin:soup:triangles=1", "builtin:soup:triangles=2"}) {
+    CAPTURE(spec);
+    const ooc::Scene scene = ooc::load_scene(spec).scene;
+    const ooc::ReferenceInput in = ooc::prepare_reference_input(scene.view());
+    for (std::uint32_t leaf : {1u, 4u}) {
+      const ooc::BvhTree tree = build(in.codes, in.boxes, leaf);
+      ooc::ValidateOptions options;
+      options.leaf_size = leaf;
+      options.tight_boxes = true;
+      const ooc::BvhValidation report = ooc::validate_tree(tree, in.boxes, options);
+      CHECK_MESSAGE(report.ok(), report.summary());
+      ooc_test::RecursiveRadixTree oracle(in.codes, in.boxes, leaf);
+      CHECK(ooc_test::differences(tree, oracle.nodes()) == 0);
+      CHECK(std::isfinite(ooc::sah_cost(tree)));
+      if (leaf == 1) CHECK(tree.nodes.size() == 2 * scene.triangle_count() - 1);
+    }
+    if (std::string(spec).find("identical") != std::string::npos) {
+      // Every code equal: a balanced tree by count, depth ceil(log2 3000) = 12.
+      CHECK(in.codes.front() == in.codes.back());
+      CHECK(ooc_test::tree_depth(build(in.codes, in.boxes, 1)) == 12);
+    }
+  }
+}

@@ -84,7 +84,7 @@ TEST_CASE("bvh validate: a primitive missing from every leaf") {
   expect_failure(report, "do not partition");
 }
 
-TEST_CASE("bvh validate: a primitive in two leaves, found by coverage even when ranges partition") {
+TEST_CASE("bvh validate: a primitive in two leaves is named by the coverage count") {
   Fixture f(4);
   // A leaf grows over its neighbour's first primitive (box grown too, so only the
   // overlap is wrong).
