@@ -245,7 +245,7 @@ struct IngestCounts {
   std::uint64_t skipped_faces = 0;     ///< Faces with a zero, out-of-range or skipped-vertex index.
   std::uint64_t faces = 0;             ///< Faces read (polygons before triangulation).
   std::uint64_t polygons_split = 0;    ///< Faces with more than 3 vertices, triangulated.
-  std::string first_problem;           ///< Where the first skip happened ("file:line: why"), or empty.
+  std::string first_problem;           ///< The first skipped vertex, else the first skipped face ("file:line: why"); empty when none.
 };
 
 /// One line for stderr about what ingest skipped ("" when nothing was):
