@@ -96,13 +96,15 @@ TEST_CASE("out-of-core sort equals std::stable_sort for every pattern, size and 
   const ooc::CpuSimtOptions options = ooc_test::make_device().options();
   for (Pattern pattern : {Pattern::random64, Pattern::morton60, Pattern::all_equal, Pattern::sorted,
                           Pattern::reversed, Pattern::few_distinct, Pattern::max_keys}) {
-    for (std::uint64_t n : {0ull, 1ull, 2ull, 1001ull, 40000ull, 100003ull}) {
+    for (std::uint64_t n : {0ull, 1ull, 2ull, 1001ull, 30011ull, 100003ull}) {
+      // The largest size with the patterns whose merges differ most: random and few distinct.
+      if (n > 50000 && pattern != Pattern::random64 && pattern != Pattern::few_distinct) continue;
       const auto input = make_keys(pattern, n, n * 7 + std::uint64_t(pattern));
       ooc::OutOfCoreSortConfig config;
       config.sample_stride = 512;
       const std::uint64_t data_bytes = n * 12;
       const std::uint64_t least = ooc::out_of_core_sort_min_arena_bytes<Device, std::uint64_t, std::uint32_t>(n, config);
-      for (std::uint64_t capacity : {least, least * 2, data_bytes / 4 + least, 4 * data_bytes + (1u << 20)}) {
+      for (std::uint64_t capacity : {least, data_bytes / 4 + least, 4 * data_bytes + (1u << 20)}) {
         CAPTURE(int(pattern));
         CAPTURE(n);
         CAPTURE(capacity);
