@@ -1,3 +1,4 @@
 find_package(CLI11 CONFIG REQUIRED)
 add_executable(ooc_trace ooc_trace.cpp)
-target_link_libraries(ooc_trace PRIVATE ooc::ooc ooc_build_flags CLI11::CLI11)
+find_package(nlohmann_json CONFIG REQUIRED)
+target_link_libraries(ooc_trace PRIVATE ooc::ooc ooc_build_flags CLI11::CLI11 nlohmann_json::nlohmann_json)

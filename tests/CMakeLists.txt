@@ -37,3 +37,10 @@ add_test(NAME install_consumer
          COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR} -DBINARY_DIR=${PROJECT_BINARY_DIR}
                  -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/install_consumer
                  -P ${CMAKE_CURRENT_SOURCE_DIR}/consumer/run_consumer.cmake)
+
+# ooc_trace as users run it: statistics on a real model, exit code 2 on bad input.
+if(OOC_BUILD_EXAMPLES)
+  add_test(NAME ooc_trace_cli
+           COMMAND ${CMAKE_COMMAND} -DOOC_TRACE=$<TARGET_FILE:ooc_trace> -DMODELS_DIR=${PROJECT_SOURCE_DIR}/../shared/models
+                   -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/ooc_trace_cli -P ${CMAKE_CURRENT_SOURCE_DIR}/cli/check_ooc_trace.cmake)
+endif()
