@@ -241,6 +241,17 @@ TEST_CASE("bvh tree: canonicalization of a tree stored in BFS order gives the ca
     const ooc::BvhTree back = ooc::canonicalize_tree(stored, label[0], tree.primitive_count, leaf);
     CHECK(ooc::same_tree(back, tree));
     CHECK(ooc::tree_checksum(back) == ooc::tree_checksum(tree));
+    // Ranges kept in leaves only: inner ranges are derived.
+    std::vector<ooc::BvhNode> leaf_ranges = stored;
+    for (ooc::BvhNode& node : leaf_ranges)
+      if (!node.is_leaf()) node.first = node.count = 999999;
+    CHECK(ooc::same_tree(ooc::canonicalize_tree(leaf_ranges, label[0], tree.primitive_count, leaf, true), tree));
+    CHECK_FALSE(ooc::same_tree(ooc::canonicalize_tree(leaf_ranges, label[0], tree.primitive_count, leaf), tree));
+    // A node no link reaches is refused.
+    std::vector<ooc::BvhNode> extra = stored;
+    extra.push_back(stored[0]);
+    CHECK_THROWS_WITH_AS(ooc::canonicalize_tree(extra, label[0], tree.primitive_count, leaf),
+                         doctest::Contains("1 of"), std::invalid_argument);
     // Broken links are refused.
     std::vector<ooc::BvhNode> cyclic = stored;
     cyclic[label[tree.nodes[0].left]].left = label[0];

@@ -137,12 +137,16 @@ void refit_tree_boxes(BvhTree& tree, BoxOf&& box_of) {
 /// Rewrites a binary tree stored in any order (BFS order, treelets apart from top nodes,
 /// nodes gathered from an external builder) into canonical form: depth-first pre-order
 /// from `root`, left child first, parents recomputed. Only `box`, `first`, `count`, `left`
-/// and `right` of the input are read; a node is a leaf when `left` is `bvh_no_node`.
-/// Throws std::invalid_argument on links out of range, a node with one child, or a node
-/// reached twice (a cycle or a shared child) — run the validator on the result to check
-/// ranges and boxes.
+/// and `right` of the input are read; a node is a leaf when `left` is `bvh_no_node`. With
+/// `ranges_from_leaves`, only the leaves' ranges are read and each inner node's range is
+/// derived from its children's (first of the left, sum of the counts), for layouts that
+/// store ranges in leaves only. Throws std::invalid_argument on links out of range, a node
+/// with one child, a node reached twice (a cycle or a shared child), or input nodes the
+/// root does not reach (pass exactly the tree's nodes) — run the validator on the result
+/// to check ranges and boxes.
 inline BvhTree canonicalize_tree(const BvhNode* nodes, std::uint64_t node_count, std::uint32_t root,
-                                 std::uint64_t primitive_count, std::uint32_t leaf_size) {
+                                 std::uint64_t primitive_count, std::uint32_t leaf_size,
+                                 bool ranges_from_leaves = false) {
   BvhTree out;
   out.primitive_count = primitive_count;
   out.leaf_size = leaf_size;
@@ -183,13 +187,25 @@ inline BvhTree canonicalize_tree(const BvhNode* nodes, std::uint64_t node_count,
       stack.push_back({src.left, at, false});
     }
   }
+  if (out.nodes.size() != node_count)
+    throw std::invalid_argument("ooc: canonicalize_tree: " + std::to_string(node_count - out.nodes.size()) + " of " +
+                                std::to_string(node_count) + " nodes are not reachable from the root");
+  if (ranges_from_leaves) {
+    // Children follow their parent in pre-order: one backward pass.
+    for (std::size_t i = out.nodes.size(); i-- > 0;) {
+      BvhNode& node = out.nodes[i];
+      if (node.is_leaf()) continue;
+      node.first = out.nodes[node.left].first;
+      node.count = out.nodes[node.left].count + out.nodes[node.right].count;
+    }
+  }
   return out;
 }
 
 /// `canonicalize_tree` over a vector of nodes.
 inline BvhTree canonicalize_tree(const std::vector<BvhNode>& nodes, std::uint32_t root, std::uint64_t primitive_count,
-                                 std::uint32_t leaf_size) {
-  return canonicalize_tree(nodes.data(), nodes.size(), root, primitive_count, leaf_size);
+                                 std::uint32_t leaf_size, bool ranges_from_leaves = false) {
+  return canonicalize_tree(nodes.data(), nodes.size(), root, primitive_count, leaf_size, ranges_from_leaves);
 }
 
 }  // namespace ooc
