@@ -173,8 +173,8 @@ class CpuBlock {
 /// the only caller of `allocate` and the copies, so that traffic is always counted.
 class CpuSimtDevice {
  public:
-  /// Bytes of shared storage a block may declare; that of a CUDA SM with opt-in.
-  static constexpr std::size_t max_shared_bytes = 96 * 1024;
+  /// Bytes of shared storage a block may declare: an H100 SM's opt-in maximum (227 KiB).
+  static constexpr std::size_t max_shared_bytes = 227 * 1024;
   /// Most blocks in one launch (CUDA's `gridDim.x` limit).
   static constexpr std::uint64_t max_grid_blocks = 0x7FFFFFFFull;
   /// Alignment of every device allocation, as `cudaMalloc` gives.

@@ -48,26 +48,35 @@ inline constexpr std::uint32_t radix_bits = 8;
 inline constexpr std::uint32_t radix_digits = 1u << radix_bits;
 /// Threads of a radix sort block.
 inline constexpr std::uint32_t radix_block_threads = 16;
-/// Items each radix thread owns: a contiguous run, ranked in order (stability).
-inline constexpr std::uint32_t radix_items_per_thread = 256;
-/// Items of one radix tile (one block); fits the 16-bit per-thread counters.
-inline constexpr std::uint64_t radix_tile_items = std::uint64_t(radix_block_threads) * radix_items_per_thread;
-static_assert(radix_tile_items <= 0xFFFFu, "per-thread digit counters are 16-bit");
 static_assert(radix_digits % radix_block_threads == 0, "every thread owns the same number of digits");
 
 /// The value type of a keys-only sort.
 struct NoValue {};
 
+/// Items each radix thread owns, a contiguous run ranked in order (stability): the most
+/// whose staged tile fits the shared storage, 16K items a tile for 12-byte pairs. Long
+/// tiles give long digit runs, so that the output writes stream.
+template <class Key, class Value>
+inline constexpr std::uint32_t radix_items_per_thread = sizeof(Key) + sizeof(Value) <= 12 ? 1024 : 512;
+/// Items of one radix tile (one block).
+template <class Key, class Value>
+inline constexpr std::uint64_t radix_tile_items =
+    std::uint64_t(radix_block_threads) * radix_items_per_thread<Key, Value>;
+static_assert(radix_tile_items<std::uint64_t, std::uint64_t> <= 0xFFFFu, "per-thread digit counters are 16-bit");
+
 /// First and one-past-last item of thread t of the tile that starts at `base`.
+template <std::uint32_t Items>
 OOC_HD inline void radix_run(std::uint64_t base, std::uint32_t t, std::uint64_t n, std::uint64_t& begin,
                              std::uint64_t& end) {
-  begin = base + std::uint64_t(t) * radix_items_per_thread;
-  end = begin + radix_items_per_thread < n ? begin + radix_items_per_thread : n;
+  begin = base + std::uint64_t(t) * Items;
+  end = begin + Items < n ? begin + Items : n;
 }
 
 /// Pass 1: the digit histogram of every tile, digit-major: histogram[d * tiles + tile].
-template <class Key>
+template <class Key, class Value>
 struct RadixUpsweepKernel {
+  static constexpr std::uint32_t items_per_thread = radix_items_per_thread<Key, Value>;
+  static constexpr std::uint64_t tile_items = radix_tile_items<Key, Value>;
   static constexpr std::uint32_t block_threads = radix_block_threads;
   struct Shared {
     std::uint32_t counts[radix_digits];
@@ -80,7 +89,7 @@ struct RadixUpsweepKernel {
 
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
-    const std::uint64_t base = std::uint64_t(block.index()) * radix_tile_items;
+    const std::uint64_t base = std::uint64_t(block.index()) * tile_items;
     const std::uint64_t tiles = block.grid_blocks();
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t d = t; d < radix_digits; d += radix_block_threads) shared.counts[d] = 0;
@@ -88,7 +97,7 @@ struct RadixUpsweepKernel {
     // Counting commutes, so the shared atomics leave the same counts in any order.
     block.phase([&](std::uint32_t t) {
       std::uint64_t begin, end;
-      radix_run(base, t, n, begin, end);
+      radix_run<items_per_thread>(base, t, n, begin, end);
       for (std::uint64_t i = begin; i < end; ++i)
         block.block_atomic_add(&shared.counts[std::uint32_t((keys[i] >> shift) & mask)], 1u);
     });
@@ -128,6 +137,8 @@ struct RadixCheckKernel {
 /// storage, and writes each digit's run to its slots.
 template <class Key, class Value>
 struct RadixDownsweepKernel {
+  static constexpr std::uint32_t items_per_thread = radix_items_per_thread<Key, Value>;
+  static constexpr std::uint64_t tile_items = radix_tile_items<Key, Value>;
   static constexpr std::uint32_t block_threads = radix_block_threads;
   static constexpr std::uint32_t digits_per_thread = radix_digits / radix_block_threads;
   struct Shared {
@@ -135,8 +146,8 @@ struct RadixDownsweepKernel {
     std::uint32_t digit_start[radix_digits];  ///< Per digit: its count, then its first index in the sorted tile.
     std::uint32_t slot_base[radix_digits];    ///< Per digit: output slot of sorted-tile index 0 (mod 2^32).
     BlockScanStorage<std::uint32_t, radix_block_threads> scan;  ///< Digit counts of each thread's digits.
-    Key staged_keys[radix_tile_items];      ///< The tile, sorted by the digit.
-    Value staged_values[radix_tile_items];  ///< Its values.
+    Key staged_keys[tile_items];      ///< The tile, sorted by the digit.
+    Value staged_values[tile_items];  ///< Its values.
   };
   const Key* keys_in;
   const Value* values_in;  ///< Null for a keys-only sort.
@@ -149,15 +160,15 @@ struct RadixDownsweepKernel {
 
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
-    const std::uint64_t base = std::uint64_t(block.index()) * radix_tile_items;
+    const std::uint64_t base = std::uint64_t(block.index()) * tile_items;
     const std::uint64_t tiles = block.grid_blocks();
-    const std::uint32_t tile_count = std::uint32_t(n - base < radix_tile_items ? n - base : radix_tile_items);
+    const std::uint32_t tile_count = std::uint32_t(n - base < tile_items ? n - base : tile_items);
     // Step 1: each thread counts the digits of its own run.
     block.phase([&](std::uint32_t t) {
       std::uint16_t* mine = shared.rank[t];
       for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = 0;
       std::uint64_t begin, end;
-      radix_run(base, t, n, begin, end);
+      radix_run<items_per_thread>(base, t, n, begin, end);
       for (std::uint64_t i = begin; i < end; ++i) ++mine[std::uint32_t((keys_in[i] >> shift) & mask)];
     });
     // Step 2: per digit, an exclusive scan of the counts across threads (in thread order)
@@ -198,7 +209,7 @@ struct RadixDownsweepKernel {
     block.phase([&](std::uint32_t t) {
       std::uint16_t* mine = shared.rank[t];
       std::uint64_t begin, end;
-      radix_run(base, t, n, begin, end);
+      radix_run<items_per_thread>(base, t, n, begin, end);
       for (std::uint64_t i = begin; i < end; ++i) {
         const Key k = keys_in[i];
         const std::uint32_t d = std::uint32_t((k >> shift) & mask);
@@ -209,8 +220,8 @@ struct RadixDownsweepKernel {
     });
     // Step 5: the sorted tile goes out, each digit's run to consecutive slots.
     block.phase([&](std::uint32_t t) {
-      const std::uint32_t begin = t * radix_items_per_thread;
-      const std::uint32_t end = begin + radix_items_per_thread < tile_count ? begin + radix_items_per_thread : tile_count;
+      const std::uint32_t begin = t * items_per_thread;
+      const std::uint32_t end = begin + items_per_thread < tile_count ? begin + items_per_thread : tile_count;
       for (std::uint32_t j = begin; j < end; ++j) {
         const Key k = shared.staged_keys[j];
         const std::uint32_t slot = shared.slot_base[std::uint32_t((k >> shift) & mask)] + j;
@@ -221,8 +232,15 @@ struct RadixDownsweepKernel {
   }
 };
 
+/// The value type the kernels stage: `NoValue` for a keys-only sort (`Value` = void).
+template <class Value>
+using RadixStagedValue = std::conditional_t<std::is_void_v<Value>, NoValue, Value>;
+
 /// Tiles of a radix sort of n items.
-constexpr std::uint64_t radix_tiles(std::uint64_t n) { return blocks_for(n, radix_tile_items); }
+template <class Key, class Value>
+constexpr std::uint64_t radix_tiles(std::uint64_t n) {
+  return blocks_for(n, radix_tile_items<Key, RadixStagedValue<Value>>);
+}
 
 }  // namespace detail
 
@@ -232,7 +250,7 @@ inline constexpr std::uint64_t radix_sort_max_items = 0xFFFFFFFFull;
 /// Temporary bytes `device_radix_sort_pairs` needs for `n` pairs (`Value` = void for keys only).
 template <class Key, class Value>
 constexpr std::size_t device_radix_sort_temp_bytes(std::uint64_t n) {
-  const std::uint64_t histogram = std::uint64_t(detail::radix_digits) * detail::radix_tiles(n);
+  const std::uint64_t histogram = std::uint64_t(detail::radix_digits) * detail::radix_tiles<Key, Value>(n);
   std::size_t bytes = temp_alignment_slack + temp_array_bytes<Key>(n) + temp_array_bytes<std::uint32_t>(histogram) +
                       temp_array_bytes<std::uint32_t>(1) + detail::tile_scan_levels_bytes<std::uint32_t>(histogram);
   if constexpr (!std::is_void_v<Value>) bytes += temp_array_bytes<Value>(n);
@@ -265,7 +283,7 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   if (n <= 1 || begin_bit == end_bit) return;
 
   // Carve the double buffer, the histogram, its scan's levels and the check flag.
-  const std::uint64_t tiles = radix_tiles(n);
+  const std::uint64_t tiles = radix_tiles<Key, Value>(n);
   const std::uint64_t histogram_items = std::uint64_t(radix_digits) * tiles;
   TempCarver carver(temp);
   Key* keys_alt = carver.template take<Key>(n);
@@ -283,7 +301,7 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
     const int bits = end_bit - shift < int(radix_bits) ? end_bit - shift : int(radix_bits);
     const Key mask = Key((Key(1) << bits) - 1);
     device.launch("radix_sort.upsweep", tiles,
-                  RadixUpsweepKernel<Key>{keys_src, n, std::uint32_t(shift), mask, histogram});
+                  RadixUpsweepKernel<Key, Value>{keys_src, n, std::uint32_t(shift), mask, histogram});
     tile_scan(device, histogram_items, LoadArray<std::uint32_t>{histogram}, StoreExclusive<std::uint32_t>{histogram},
               Plus{}, std::uint32_t(0), scan_temp, static_cast<std::uint32_t*>(nullptr),
               ScanLabels{"radix_sort.scan.reduce", "radix_sort.scan.downsweep", "radix_sort.scan.single"});
