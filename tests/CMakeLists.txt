@@ -9,8 +9,15 @@ file(GLOB OOC_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.
 add_executable(ooc_tests main.cpp ${OOC_TEST_SOURCES})
 target_link_libraries(ooc_tests PRIVATE ooc::ooc ooc_build_flags doctest::doctest embree)
 target_include_directories(ooc_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
-target_compile_definitions(ooc_tests PRIVATE OOC_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-                                             OOC_MODELS_DIR="${PROJECT_SOURCE_DIR}/../shared/models")
+target_compile_definitions(ooc_tests PRIVATE OOC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+# The shared test models (the six meshes of alecjacobson/common-3d-test-models) sit beside
+# the repository in the project's workspace; elsewhere the tests that need them are left out.
+set(OOC_TEST_MODELS_DIR "${PROJECT_SOURCE_DIR}/../shared/models" CACHE PATH "Folder of the shared test models")
+if(EXISTS "${OOC_TEST_MODELS_DIR}/cow.obj")
+  target_compile_definitions(ooc_tests PRIVATE OOC_MODELS_DIR="${OOC_TEST_MODELS_DIR}")
+else()
+  message(STATUS "ooc: no test models in ${OOC_TEST_MODELS_DIR}; the tests that load them are left out")
+endif()
 
 add_test(NAME ooc_tests COMMAND ooc_tests)
 # The same suite once more in the debug mode of the CPU SIMT back end: every phase runs its
@@ -41,6 +48,6 @@ add_test(NAME install_consumer
 # ooc_trace as users run it: statistics on a real model, exit code 2 on bad input.
 if(OOC_BUILD_EXAMPLES)
   add_test(NAME ooc_trace_cli
-           COMMAND ${CMAKE_COMMAND} -DOOC_TRACE=$<TARGET_FILE:ooc_trace> -DMODELS_DIR=${PROJECT_SOURCE_DIR}/../shared/models
+           COMMAND ${CMAKE_COMMAND} -DOOC_TRACE=$<TARGET_FILE:ooc_trace> -DMODEL=${PROJECT_SOURCE_DIR}/data/stanford-bunny.obj
                    -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/ooc_trace_cli -P ${CMAKE_CURRENT_SOURCE_DIR}/cli/check_ooc_trace.cmake)
 endif()

@@ -264,7 +264,7 @@ TEST_CASE("bvh tree: canonicalization of a tree stored in BFS order gives the ca
 }
 
 TEST_CASE("bvh reference: the bunny's Morton codes from the device setup stage") {
-  ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_MODELS_DIR) + "/stanford-bunny.obj");
+  ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj");
   const ooc::Scene& scene = loaded.scene;
   const std::uint64_t n = scene.triangle_count();
   REQUIRE(n > 60000);

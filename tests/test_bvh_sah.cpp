@@ -105,7 +105,7 @@ TEST_CASE("bvh sah: Embree trees convert to canonical form, validate and are cos
   CHECK(ooc_test::build_embree_tree(device.get(), nullptr, 0, RTC_BUILD_QUALITY_LOW).tree.nodes.empty());
 
   // The bunny: Embree's SAH builder beats the radix tree by the same formula.
-  ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_MODELS_DIR) + "/stanford-bunny.obj");
+  ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj");
   const ooc::ReferenceInput in = ooc::prepare_reference_input(loaded.scene.view());
   const ooc::BvhTree ours = ooc::build_reference_tree(in.codes, in.boxes);
   const double ours_cost = ooc::sah_cost(ours);

@@ -298,6 +298,7 @@ TEST_CASE("obj: 64-bit indices hold the same triangles") {
   CHECK(a.scene.bounds() == b.scene.bounds());
 }
 
+#ifdef OOC_MODELS_DIR
 TEST_CASE("obj: the real models load with their known triangle counts, bounds = kept triangles") {
   struct Model {
     const char* file;
@@ -316,6 +317,7 @@ TEST_CASE("obj: the real models load with their known triangle counts, bounds = 
   ooc::ObjScene bunny = ooc::load_obj(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj");
   CHECK(bunny.scene.vertex_count() == 35947);
 }
+#endif
 
 TEST_CASE("obj: a face may name a vertex defined later in the file") {
   TempDir dir;

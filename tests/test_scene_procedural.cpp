@@ -87,8 +87,10 @@ TEST_CASE("procedural: shelves copy the model without instancing, any model file
   CHECK(room.contains(plan.eye));
   CHECK(plan.eye.z > plan.target.z);
   CHECK(plan.target.z == 1.0f);
+#ifdef OOC_MODELS_DIR
   ooc::Scene cows = ooc::make_procedural_scene("builtin:shelves:copies=3:model=" + std::string(OOC_MODELS_DIR) + "/cow.obj");
   CHECK(cows.triangle_count() == 12 + 36 + 3 * 5804);
+#endif
   // The default scene of ooc_trace is about a million triangles.
   CHECK(ooc::plan_procedural(ooc::default_scene_spec).triangles == 1041813);
 }
