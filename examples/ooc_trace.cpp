@@ -16,6 +16,7 @@
 #include <cstdio>
 #include <exception>
 #include <fstream>
+#include <memory>
 #include <numeric>
 #include <string>
 #include <vector>
@@ -68,7 +69,7 @@ int main(int argc, char** argv) {
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
       ->capture_default_str();
   app.add_option("--arena", arena_text, "device arena capacity, e.g. 64MiB, 1.5GiB, 4096")->capture_default_str();
-  app.add_option("--page", page, "elements per page and sample stride, a power of two (§7: 16K)")
+  app.add_option("--page", page, "page size in elements, a power of two (§7: 16K); the sort samples every page-th key")
       ->capture_default_str();
   app.add_option("--threads", threads, "OpenMP threads (0 = default)")->check(CLI::NonNegativeNumber);
   app.add_option("--stats", stats_path, "write the run's figures as JSON to this file");
@@ -114,15 +115,28 @@ int main(int argc, char** argv) {
   std::printf("ooc_trace: %s (%s): %s triangles, %s vertices, %s in %.2f s\n", scene_spec.c_str(),
               loaded.kind.c_str(), thousands(n).c_str(), thousands(scene.vertex_count()).c_str(),
               ooc::format_bytes(scene.bytes()).c_str(), load_seconds);
-  std::printf("  device %s, arena %s, pages of %u elements\n", device.name().c_str(),
+  std::printf("  device %s, arena %s, pages (sort samples) of %u elements\n", device.name().c_str(),
               ooc::format_bytes(arena_bytes).c_str(), page);
 
+  if (n > 0xFFFFFFFFull) {
+    std::fprintf(stderr, "ooc_trace: %s has %s triangles; the build numbers triangles with 32 bits (at most %s)\n",
+                 scene_spec.c_str(), thousands(n).c_str(), thousands(0xFFFFFFFFull).c_str());
+    return 2;
+  }
   std::vector<StageFigures> stages;
   std::vector<std::uint64_t> codes(n), scratch_codes(n);
   std::vector<std::uint32_t> order(n), scratch_order(n);
   ooc::SetupResult setup;
   ooc::OutOfCoreSortStats sorted;
-  ooc::DeviceArena<Device> arena(device, arena_bytes);
+  std::unique_ptr<ooc::DeviceArena<Device>> arena_owner;
+  try {
+    arena_owner = std::make_unique<ooc::DeviceArena<Device>>(device, arena_bytes);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "ooc_trace: cannot allocate a device arena of %s: %s\n",
+                 ooc::format_bytes(arena_bytes).c_str(), e.what());
+    return 1;
+  }
+  ooc::DeviceArena<Device>& arena = *arena_owner;
   try {
     // Setup: bounds, then each triangle's Morton code (boxes are refit later from the
     // geometry, so the front of the build keeps only the codes).

@@ -91,13 +91,14 @@ const std::vector<Keys> all_kinds = {Keys::random,      Keys::all_equal,    Keys
 
 TEST_CASE("radix sort of 64-bit keys with 32-bit values matches std::stable_sort") {
   ooc::CpuSimtDevice device = ooc_test::make_device();
-  for (std::uint64_t n : {0ull, 1ull, 2ull, 63ull, 4095ull, 4096ull, 4097ull, 50001ull})
+  // Around one and two tiles (16K items for these pairs) and one tile of 16-byte pairs (8K).
+  for (std::uint64_t n : {0ull, 1ull, 2ull, 63ull, 8191ull, 8193ull, 16383ull, 16384ull, 16385ull, 32769ull, 50001ull})
     for (Keys kind : all_kinds) check_sort<std::uint64_t, std::uint32_t>(device, kind, n, 0, 64);
 }
 
 TEST_CASE("radix sort of 32-bit keys and of 64-bit values matches std::stable_sort") {
   ooc::CpuSimtDevice device = ooc_test::make_device();
-  for (std::uint64_t n : {1ull, 100ull, 4097ull, 30000ull}) {
+  for (std::uint64_t n : {1ull, 100ull, 8191ull, 8192ull, 8193ull, 30000ull}) {
     for (Keys kind : all_kinds) {
       check_sort<std::uint32_t, std::uint32_t>(device, kind, n, 0, 32);
       check_sort<std::uint32_t, std::uint64_t>(device, kind, n, 0, 32);

@@ -58,6 +58,14 @@ Result run_sort(const std::vector<std::uint64_t>& input, std::uint64_t capacity,
   CHECK(arena.peak() <= arena.capacity());
   CHECK(arena.used() == 0);
   CHECK(r.stats.traffic == arena.traffic().total());
+  // Counted traffic: every copy the device made, the primitives' read-backs included, is
+  // in the arena's counts.
+  const ooc::DeviceCopyCounts& raw = device.copy_counts();
+  const ooc::TrafficCounts counted = arena.traffic().total();
+  CHECK(raw.to_device_bytes == counted.to_device.bytes);
+  CHECK(raw.to_device_transfers == counted.to_device.transfers);
+  CHECK(raw.to_host_bytes == counted.to_host.bytes);
+  CHECK(raw.to_host_transfers == counted.to_host.transfers);
   return r;
 }
 

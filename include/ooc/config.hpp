@@ -4,8 +4,10 @@
 /// `#ifdef`.
 #pragma once
 
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 
 #define OOC_VERSION_MAJOR 0
 #define OOC_VERSION_MINOR 1
@@ -31,6 +33,15 @@
 /// Checks a precondition that, when broken, means a bug in ooc itself (never bad input:
 /// bad input raises an error with a message). Active in every build type, because a
 /// corrupted tree is worse than a slower one; cheap checks only.
+/// In CUDA device code a broken check traps the kernel (the launch then reports an error).
+#if defined(__CUDA_ARCH__)
+#define OOC_ASSERT(condition) \
+  do {                        \
+    if (!(condition)) {       \
+      __trap();               \
+    }                         \
+  } while (false)
+#else
 #define OOC_ASSERT(condition)                                                              \
   do {                                                                                     \
     if (!(condition)) {                                                                    \
@@ -39,8 +50,31 @@
       std::abort();                                                                        \
     }                                                                                      \
   } while (false)
+#endif
 
 namespace ooc {
+
+/// The bits of a float (std::bit_cast is C++20; memcpy is not device code everywhere).
+OOC_HD inline std::uint32_t float_bits(float f) {
+#if defined(__CUDA_ARCH__)
+  return __float_as_uint(f);
+#else
+  std::uint32_t u;
+  std::memcpy(&u, &f, sizeof u);
+  return u;
+#endif
+}
+
+/// The float with bits `u`.
+OOC_HD inline float bits_float(std::uint32_t u) {
+#if defined(__CUDA_ARCH__)
+  return __uint_as_float(u);
+#else
+  float f;
+  std::memcpy(&f, &u, sizeof f);
+  return f;
+#endif
+}
 
 /// The library version as a single number, major * 10000 + minor * 100 + patch.
 inline constexpr int version = OOC_VERSION_MAJOR * 10000 + OOC_VERSION_MINOR * 100 + OOC_VERSION_PATCH;

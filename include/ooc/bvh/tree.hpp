@@ -151,7 +151,7 @@ inline BvhTree canonicalize_tree(const BvhNode* nodes, std::uint64_t node_count,
   out.primitive_count = primitive_count;
   out.leaf_size = leaf_size;
   if (node_count == 0) return out;
-  if (node_count >= bvh_no_node) throw std::invalid_argument("ooc: canonicalize_tree: too many nodes for 32-bit links");
+  if (node_count > bvh_no_node) throw std::invalid_argument("ooc: canonicalize_tree: too many nodes for 32-bit links");
   if (root >= node_count) throw std::invalid_argument("ooc: canonicalize_tree: root out of range");
   out.nodes.reserve(node_count);
   std::vector<std::uint8_t> seen(node_count, 0);

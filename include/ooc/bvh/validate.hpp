@@ -100,7 +100,7 @@ BvhValidation validate_tree(const BvhTree& tree, const BoxOf& box_of, const Vali
     fail("no nodes for " + std::to_string(n) + " primitives");
     return report;
   }
-  if (m >= bvh_no_node) {
+  if (m > bvh_no_node) {
     fail(std::to_string(m) + " nodes do not fit 32-bit links");
     return report;
   }

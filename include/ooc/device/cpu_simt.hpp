@@ -31,6 +31,15 @@ struct CpuSimtOptions {
   std::uint64_t seed = 0x243F6A8885A308D3ull;  ///< Seed of the shuffled orders (debug mode).
 };
 
+/// Bytes and copies a device made across the host/device boundary, as the device itself
+/// saw them: the check that every such copy was also counted by the arena.
+struct DeviceCopyCounts {
+  std::uint64_t to_device_bytes = 0;      ///< Bytes copied host -> device.
+  std::uint64_t to_device_transfers = 0;  ///< Copies host -> device.
+  std::uint64_t to_host_bytes = 0;        ///< Bytes copied device -> host.
+  std::uint64_t to_host_transfers = 0;    ///< Copies device -> host.
+};
+
 /// Launch count and wall time of every kernel label, for statistics and logs.
 struct KernelStats {
   std::uint64_t launches = 0;  ///< Number of launches with this label.
@@ -246,12 +255,20 @@ class CpuSimtDevice {
   void deallocate(void* p) { std::free(p); }
   /// Copies `bytes` from host memory to device memory.
   void copy_to_device(void* device_dst, const void* host_src, std::size_t bytes) {
-    if (bytes > 0) std::memcpy(device_dst, host_src, bytes);
+    if (bytes == 0) return;
+    std::memcpy(device_dst, host_src, bytes);
+    copies_.to_device_bytes += bytes;
+    copies_.to_device_transfers += 1;
   }
   /// Copies `bytes` from device memory to host memory.
   void copy_to_host(void* host_dst, const void* device_src, std::size_t bytes) {
-    if (bytes > 0) std::memcpy(host_dst, device_src, bytes);
+    if (bytes == 0) return;
+    std::memcpy(host_dst, device_src, bytes);
+    copies_.to_host_bytes += bytes;
+    copies_.to_host_transfers += 1;
   }
+  /// Every host/device copy this device made, counted by the device itself.
+  const DeviceCopyCounts& copy_counts() const { return copies_; }
   /// Copies `bytes` within device memory.
   void copy_on_device(void* device_dst, const void* device_src, std::size_t bytes) {
     if (bytes > 0) std::memmove(device_dst, device_src, bytes);
@@ -267,6 +284,7 @@ class CpuSimtDevice {
  private:
   CpuSimtOptions options_;
   std::map<std::string, KernelStats> stats_;
+  DeviceCopyCounts copies_;
   std::uint64_t launch_counter_ = 0;
 };
 

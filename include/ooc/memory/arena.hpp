@@ -12,6 +12,7 @@
 #include <stdexcept>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include "ooc/config.hpp"
 #include "ooc/memory/size.hpp"
@@ -52,6 +53,45 @@ class ArenaOverflow : public std::runtime_error {
 
  private:
   std::uint64_t requested_, free_, capacity_;
+};
+
+/// The arena's device as device primitives (scans, sorts) see it: launches and device
+/// copies go straight through, while the small host<->device copies a primitive makes
+/// itself (a scan's total, a sort's per-pass skip flag) are counted in the arena's
+/// traffic like every other copy. Algorithms hand this, not the raw device, to the
+/// primitives (`DeviceArena::counted_device`).
+template <class Device>
+class CountedDevice {
+ public:
+  /// Forwards to `device`, counting copies in `traffic` under `label`.
+  CountedDevice(Device& device, Traffic& traffic, const char* label)
+      : device_(device), traffic_(traffic), label_(label) {}
+  /// Launches as `Device::launch`.
+  template <class Kernel>
+  void launch(const char* label, std::uint64_t grid_blocks, const Kernel& kernel) {
+    device_.launch(label, grid_blocks, kernel);
+  }
+  /// Copies host -> device, counted.
+  void copy_to_device(void* device_dst, const void* host_src, std::size_t bytes) {
+    device_.copy_to_device(device_dst, host_src, bytes);
+    if (bytes > 0) traffic_.record(Direction::host_to_device, label_, bytes);
+  }
+  /// Copies device -> host, counted.
+  void copy_to_host(void* host_dst, const void* device_src, std::size_t bytes) {
+    device_.copy_to_host(host_dst, device_src, bytes);
+    if (bytes > 0) traffic_.record(Direction::device_to_host, label_, bytes);
+  }
+  /// Copies within device memory (no bus traffic).
+  void copy_on_device(void* device_dst, const void* device_src, std::size_t bytes) {
+    device_.copy_on_device(device_dst, device_src, bytes);
+  }
+  /// Waits for the device.
+  void synchronize() { device_.synchronize(); }
+
+ private:
+  Device& device_;
+  Traffic& traffic_;
+  const char* label_;
 };
 
 /// The bounded device arena over a device policy `Device` (e.g. CpuSimtDevice). Nothing
@@ -195,6 +235,9 @@ class DeviceArena {
     download(host_dst, src, 0, src.size, label);
   }
 
+  /// The device for device primitives, with their own small copies counted under `label`.
+  CountedDevice<Device> counted_device(const char* label) { return {device_, traffic_, label}; }
+
   /// The traffic of every upload and download so far.
   const Traffic& traffic() const { return traffic_; }
   /// The traffic counter, to reset it between measurements.
@@ -213,6 +256,34 @@ class DeviceArena {
   std::map<std::uint64_t, std::uint64_t> free_blocks_;  // offset -> bytes, ordered: first fit
   std::map<std::uint64_t, std::uint64_t> live_;         // offset -> bytes
   Traffic traffic_;
+};
+
+/// Allocations that go back to the arena together when the scope ends, in reverse order,
+/// also when an exception leaves it: an algorithm that fails (an arena too small for one
+/// of its steps) leaves the arena as it found it, so the caller may retry on it.
+template <class Device>
+class ArenaScope {
+ public:
+  /// A scope over `arena` that holds nothing yet.
+  explicit ArenaScope(DeviceArena<Device>& arena) : arena_(arena) {}
+  ArenaScope(const ArenaScope&) = delete;
+  ArenaScope& operator=(const ArenaScope&) = delete;
+  /// Frees what the scope took.
+  ~ArenaScope() {
+    for (auto it = live_.rbegin(); it != live_.rend(); ++it) arena_.free_bytes(*it);
+  }
+  /// `DeviceArena::allocate`, freed with the scope.
+  template <class T>
+  DeviceSpan<T> allocate(std::uint64_t count, const char* label) {
+    live_.reserve(live_.size() + 1);  // never fail after the arena allocation succeeded
+    DeviceSpan<T> span = arena_.template allocate<T>(count, label);
+    live_.push_back(span.data);
+    return span;
+  }
+
+ private:
+  DeviceArena<Device>& arena_;
+  std::vector<void*> live_;
 };
 
 }  // namespace ooc

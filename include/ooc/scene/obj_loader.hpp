@@ -386,6 +386,10 @@ inline ObjScene load_obj(const std::string& path, const ObjOptions& options = {}
     f_lines = reader_faces;
   }
   ingest.total_vertices = v_lines;
+  // tinyobjloader numbers vertices with an int, and ingest keeps 32-bit indices.
+  if (v_lines > 0x7FFFFFFFull)
+    throw std::runtime_error("ooc: " + path + ": " + std::to_string(v_lines) +
+                             " vertices; OBJ ingest reads at most 2147483647 (tinyobjloader's int indices)");
   // Reserve from the counts (triangles: one per face; polygons grow it), so the parse
   // buffers do not double their way up.
   ingest.positions.reserve(std::size_t(3 * (v_lines - ingest.bad_vertices.size())));

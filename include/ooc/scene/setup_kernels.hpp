@@ -32,16 +32,12 @@ OOC_HD inline Vec3f triangle_centroid(const Aabb& box) { return box.center(); }
 /// non-NaN values), so that min and max reduce with integer atomics, whose result does not
 /// depend on the order in which blocks arrive.
 OOC_HD inline std::uint32_t float_order_key(float f) {
-  std::uint32_t u;
-  std::memcpy(&u, &f, 4);
+  const std::uint32_t u = float_bits(f);
   return (u & 0x80000000u) ? ~u : (u | 0x80000000u);
 }
 /// Inverse of `float_order_key`.
 OOC_HD inline float float_from_order_key(std::uint32_t key) {
-  std::uint32_t u = (key & 0x80000000u) ? (key & 0x7FFFFFFFu) : ~key;
-  float f;
-  std::memcpy(&f, &u, 4);
-  return f;
+  return bits_float((key & 0x80000000u) ? (key & 0x7FFFFFFFu) : ~key);
 }
 
 /// Slots of the bounds reduction: 12 keys reduced by atomic min. The upper corners are

@@ -122,12 +122,15 @@ class OutOfCoreSorter {
     if (config.bucket_pairs == 0) throw std::invalid_argument("ooc: out-of-core sort: bucket_pairs is 0");
     std::uint64_t smallest_need = UINT64_MAX;
     for (std::uint64_t stride = config.sample_stride; stride >= 1; stride /= 2) {
+      // A merged sample says in 31 bits which sample of its run it is.
+      if (blocks_for(n, stride) >= (std::uint64_t(1) << 31)) break;
       const std::uint64_t need = min_bytes(n, stride);
       smallest_need = std::min(smallest_need, need);
       if (need > capacity) continue;
       // The largest bucket that fits beside the samples, a multiple of the stride.
       const std::uint64_t room = capacity - sample_bytes(n, stride);
-      std::uint64_t lo = std::min<std::uint64_t>(stride, n), hi = std::min<std::uint64_t>(n, config.bucket_pairs);
+      std::uint64_t lo = std::min<std::uint64_t>(stride, n),
+                    hi = std::min({n, config.bucket_pairs, radix_sort_max_items});
       hi = std::max(hi, lo);
       while (lo < hi) {
         const std::uint64_t mid = lo + (hi - lo + 1) / 2;
@@ -159,7 +162,8 @@ class OutOfCoreSorter {
     stats.buckets = blocks_for(n, p.bucket_pairs);
     while ((std::uint64_t(1) << stats.merge_levels) < stats.buckets) ++stats.merge_levels;
 
-    samples_ = arena_.template allocate<Key>(blocks_for(n, stride_) + 1, "sort.samples");
+    ArenaScope<Device> scope(arena_);
+    samples_ = scope.template allocate<Key>(blocks_for(n, stride_) + 1, "sort.samples");
     // Ping-pong between the caller's arrays and the scratch so that the last level writes
     // the caller's arrays: the buckets go to the caller's arrays after an even number of
     // levels, to the scratch after an odd one.
@@ -199,7 +203,6 @@ class OutOfCoreSorter {
     }
     stats.merge_seconds = seconds_since(start);
     OOC_ASSERT(src_keys == keys);
-    arena_.free(samples_);
     stats.traffic = arena_.traffic().total() - before;
     return stats;
   }
@@ -220,11 +223,12 @@ class OutOfCoreSorter {
 
   void sort_buckets(const Key* in_keys, const Value* in_values, Key* out_keys, Value* out_values, std::uint64_t n,
                     std::uint64_t bucket_pairs) {
-    Device& device = arena_.device();
-    auto bucket_keys = arena_.template allocate<Key>(bucket_pairs, "sort.bucket_keys");
-    auto bucket_values = arena_.template allocate<Value>(bucket_pairs, "sort.bucket_values");
+    auto device = arena_.counted_device("sort.bucket_sort");
+    ArenaScope<Device> scope(arena_);
+    auto bucket_keys = scope.template allocate<Key>(bucket_pairs, "sort.bucket_keys");
+    auto bucket_values = scope.template allocate<Value>(bucket_pairs, "sort.bucket_values");
     const std::size_t temp_bytes = device_radix_sort_temp_bytes<Key, Value>(bucket_pairs);
-    auto temp = arena_.template allocate<unsigned char>(temp_bytes, "sort.radix_temp");
+    auto temp = scope.template allocate<unsigned char>(temp_bytes, "sort.radix_temp");
     for (std::uint64_t first = 0; first < n; first += bucket_pairs) {
       const std::uint64_t count = std::min(bucket_pairs, n - first);
       arena_.upload(bucket_keys, 0, in_keys + first, count, "sort.bucket");
@@ -234,9 +238,6 @@ class OutOfCoreSorter {
       arena_.download(out_keys + first, bucket_keys, 0, count, "sort.bucket");
       arena_.download(out_values + first, bucket_values, 0, count, "sort.bucket");
     }
-    arena_.free(temp);
-    arena_.free(bucket_values);
-    arena_.free(bucket_keys);
   }
 
   /// One merged sample as the host plans rounds with it: where it is in its own run, and
@@ -254,18 +255,19 @@ class OutOfCoreSorter {
   /// PLSA (PRSA = i - PLSA), brought to the host as the boundaries of the rounds.
   std::vector<Boundary> plan_boundaries(std::uint64_t first, std::uint64_t left_count,
                                         std::uint64_t right_count) {
-    Device& device = arena_.device();
+    auto device = arena_.counted_device("sort.plan");
     const std::uint64_t kl = blocks_for(left_count, stride_), kr = blocks_for(right_count, stride_), k = kl + kr;
-    auto left_samples = arena_.template allocate<Key>(kl, "sort.plan");
-    auto right_samples = arena_.template allocate<Key>(kr, "sort.plan");
-    auto left_origins = arena_.template allocate<std::uint32_t>(kl, "sort.plan");
-    auto right_origins = arena_.template allocate<std::uint32_t>(kr, "sort.plan");
-    auto merged_keys = arena_.template allocate<Key>(k, "sort.plan");
-    auto merged_origins = arena_.template allocate<std::uint32_t>(k, "sort.plan");
-    auto left_flags = arena_.template allocate<std::uint32_t>(k, "sort.plan");
-    auto left_before = arena_.template allocate<std::uint32_t>(k, "sort.plan");
+    ArenaScope<Device> scope(arena_);
+    auto left_samples = scope.template allocate<Key>(kl, "sort.plan");
+    auto right_samples = scope.template allocate<Key>(kr, "sort.plan");
+    auto left_origins = scope.template allocate<std::uint32_t>(kl, "sort.plan");
+    auto right_origins = scope.template allocate<std::uint32_t>(kr, "sort.plan");
+    auto merged_keys = scope.template allocate<Key>(k, "sort.plan");
+    auto merged_origins = scope.template allocate<std::uint32_t>(k, "sort.plan");
+    auto left_flags = scope.template allocate<std::uint32_t>(k, "sort.plan");
+    auto left_before = scope.template allocate<std::uint32_t>(k, "sort.plan");
     const std::size_t scan_bytes = device_scan_temp_bytes<std::uint32_t>(k);
-    auto scan_temp = arena_.template allocate<unsigned char>(scan_bytes, "sort.plan");
+    auto scan_temp = scope.template allocate<unsigned char>(scan_bytes, "sort.plan");
 
     // Both runs start at multiples of the stride, so their samples are slices of the
     // array-wide samples kept in the arena.
@@ -284,9 +286,6 @@ class OutOfCoreSorter {
     std::vector<std::uint32_t> origins(k), plsa(k);
     arena_.download(origins.data(), merged_origins, "sort.plan");
     arena_.download(plsa.data(), left_before, "sort.plan");
-    for (auto span : {scan_temp}) arena_.free(span);
-    for (auto span : {left_before, left_flags, merged_origins, right_origins, left_origins}) arena_.free(span);
-    for (auto span : {merged_keys, right_samples, left_samples}) arena_.free(span);
 
     std::vector<Boundary> boundaries(k + 1);
     for (std::uint64_t i = 0; i < k; ++i) {
@@ -333,18 +332,21 @@ class OutOfCoreSorter {
           hi = mid - 1;
       }
       budget = lo;
-      if (budget < 4 * stride_)
+      if (budget < 4 * stride_) {
+        const std::uint64_t need = arena_.used() + round_bytes(4 * stride_, stride_);
         throw SortArenaTooSmall("ooc: out-of-core sort: a sampled merge round needs an arena of at least " +
-                                std::to_string(round_bytes(4 * stride_, stride_) + (arena_.used())) +
-                                " bytes, given " + std::to_string(arena_.capacity()));
+                                std::to_string(need) + " bytes (" + format_bytes(need) + "), given " +
+                                std::to_string(arena_.capacity()) + " bytes");
+      }
     }
 
-    auto left_in = allocate_pairs(budget, "sort.merge_left");
-    auto right_in = allocate_pairs(budget, "sort.merge_right");
-    auto out = allocate_pairs(budget, "sort.merge_out");
-    auto left_carry = allocate_pairs(2 * stride_, "sort.carry");
-    auto right_carry = allocate_pairs(2 * stride_, "sort.carry");
-    auto rank = arena_.template allocate<std::uint64_t>(1, "sort.rank");
+    ArenaScope<Device> scope(arena_);
+    auto left_in = allocate_pairs(scope, budget, "sort.merge_left");
+    auto right_in = allocate_pairs(scope, budget, "sort.merge_right");
+    auto out = allocate_pairs(scope, budget, "sort.merge_out");
+    auto left_carry = allocate_pairs(scope, 2 * stride_, "sort.carry");
+    auto right_carry = allocate_pairs(scope, 2 * stride_, "sort.carry");
+    auto rank = scope.template allocate<std::uint64_t>(1, "sort.rank");
 
     // Exact start of the current round in both runs, how far each run is in-core.
     std::uint64_t left_at = 0, right_at = 0, left_loaded = 0, right_loaded = 0;
@@ -356,7 +358,7 @@ class OutOfCoreSorter {
       auto span_of = [&](std::size_t j) {
         return (boundaries[j].left_max() - left_at) + (boundaries[j].right_max() - right_at);
       };
-      if (span_of(z) > budget) throw SortArenaTooSmall("ooc: out-of-core sort: a merge range exceeds the round budget");
+      OOC_ASSERT(span_of(z) <= budget);  // a range holds at most 4b pairs, and budget >= 4b
       while (z + 1 < boundaries.size() && span_of(z + 1) <= budget) ++z;
       const Boundary& b = boundaries[z];
 
@@ -400,22 +402,16 @@ class OutOfCoreSorter {
       right_at = right_stop;
       next = z + 1;
     }
-
-    arena_.free(rank);
-    for (PairSpan* s : {&right_carry, &left_carry, &out, &right_in, &left_in}) {
-      arena_.free(s->values);
-      arena_.free(s->keys);
-    }
   }
 
   struct PairSpan {
     DeviceSpan<Key> keys;
     DeviceSpan<Value> values;
   };
-  PairSpan allocate_pairs(std::uint64_t count, const char* label) {
+  static PairSpan allocate_pairs(ArenaScope<Device>& scope, std::uint64_t count, const char* label) {
     PairSpan s;
-    s.keys = arena_.template allocate<Key>(count, label);
-    s.values = arena_.template allocate<Value>(count, label);
+    s.keys = scope.template allocate<Key>(count, label);
+    s.values = scope.template allocate<Value>(count, label);
     return s;
   }
   void upload_pairs(PairSpan& dst, std::uint64_t offset, const Key* keys, const Value* values, std::uint64_t count) {
