@@ -53,6 +53,11 @@ void BM_out_of_core_sort(benchmark::State& state) {
   const std::uint64_t capacity = divisor == 0 ? 3 * n * pair_bytes + (16u << 20) : n * pair_bytes / divisor;
   ooc::DeviceArena<Device> arena(device, capacity);
   ooc::OutOfCoreSortStats stats;
+  // One untimed sort first: the arena and the scratch arrays are touched once, as device
+  // memory is ready after cudaMalloc, so the first iteration does not time page faults.
+  std::copy(in.begin(), in.end(), keys.begin());
+  std::iota(values.begin(), values.end(), 0u);
+  ooc::out_of_core_sort(arena, keys.data(), values.data(), n, scratch_keys.data(), scratch_values.data());
   for (auto _ : state) {
     state.PauseTiming();
     std::copy(in.begin(), in.end(), keys.begin());
@@ -79,6 +84,8 @@ void BM_in_core_device_sort(benchmark::State& state) {
   std::vector<std::uint32_t> values(n);
   std::vector<unsigned char> temp(ooc::device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(n));
   Device device;
+  std::copy(in.begin(), in.end(), keys.begin());
+  ooc::device_radix_sort_pairs(device, keys.data(), values.data(), n, temp.data(), temp.size());  // warm-up
   for (auto _ : state) {
     state.PauseTiming();
     std::copy(in.begin(), in.end(), keys.begin());

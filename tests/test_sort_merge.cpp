@@ -76,7 +76,7 @@ TEST_CASE("merge by rank: disjoint, interleaved and extreme keys") {
   check_merge(high, low);
   check_merge(evens, odds);
   check_merge(odds, evens);
-  // One right key far past a dense left run: a walk that would be linear without galloping.
+  // One right key far past a dense left run: every split of the left run falls before it.
   std::vector<std::uint64_t> one_big = {~0ull};
   check_merge(low, one_big);
   check_merge(one_big, low);

@@ -256,14 +256,14 @@ class CpuSimtDevice {
   /// Copies `bytes` from host memory to device memory.
   void copy_to_device(void* device_dst, const void* host_src, std::size_t bytes) {
     if (bytes == 0) return;
-    std::memcpy(device_dst, host_src, bytes);
+    copy(device_dst, host_src, bytes);
     copies_.to_device_bytes += bytes;
     copies_.to_device_transfers += 1;
   }
   /// Copies `bytes` from device memory to host memory.
   void copy_to_host(void* host_dst, const void* device_src, std::size_t bytes) {
     if (bytes == 0) return;
-    std::memcpy(host_dst, device_src, bytes);
+    copy(host_dst, device_src, bytes);
     copies_.to_host_bytes += bytes;
     copies_.to_host_transfers += 1;
   }
@@ -282,6 +282,25 @@ class CpuSimtDevice {
   void reset_kernel_stats() { stats_.clear(); }
 
  private:
+  /// A large copy runs on every worker, as a GPU's copy engine runs beside the host: a
+  /// one-thread memcpy would make the emulator's transfers, not its kernels, the cost.
+  void copy(void* dst, const void* src, std::size_t bytes) {
+    constexpr std::size_t parallel_from = std::size_t(4) << 20;
+    const int workers = worker_threads();
+    if (bytes < parallel_from || workers < 2) {
+      std::memcpy(dst, src, bytes);
+      return;
+    }
+    const std::size_t chunk = (bytes + std::size_t(workers) - 1) / std::size_t(workers);
+#pragma omp parallel for num_threads(workers) schedule(static)
+    for (int w = 0; w < workers; ++w) {
+      const std::size_t begin = std::size_t(w) * chunk;
+      if (begin < bytes)
+        std::memcpy(static_cast<unsigned char*>(dst) + begin, static_cast<const unsigned char*>(src) + begin,
+                    begin + chunk < bytes ? chunk : bytes - begin);
+    }
+  }
+
   CpuSimtOptions options_;
   std::map<std::string, KernelStats> stats_;
   DeviceCopyCounts copies_;

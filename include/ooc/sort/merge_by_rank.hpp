@@ -31,34 +31,36 @@ OOC_HD OOC_FORCE_INLINE std::uint64_t rank_in(const Key* run, std::uint64_t begi
   return begin;
 }
 
-/// The rank of `key` in `run[0, n)` given the rank `from` of a smaller or equal key of the
-/// same run: galloping (1, 2, 4, ... steps) then a binary search, so a thread that walks a
-/// sorted chunk pays O(log gap) per element, never a long linear walk.
-template <class Key>
-OOC_HD OOC_FORCE_INLINE std::uint64_t advance_rank(const Key* run, std::uint64_t n, std::uint64_t from, Key key,
-                                                  bool inclusive) {
-  auto before = [&](std::uint64_t i) { return inclusive ? !(key < run[i]) : run[i] < key; };
-  if (from >= n || !before(from)) return from;
-  std::uint64_t step = 1, lo = from + 1;  // run[from] is before key
-  while (lo + step - 1 < n && before(lo + step - 1)) {
-    lo += step;
-    step *= 2;
-  }
-  std::uint64_t hi = lo + step - 1 < n ? lo + step - 1 : n;
-  return rank_in(run, lo, hi, key, inclusive);
-}
-
 }  // namespace detail
 
-/// Kernel of `merge_by_rank`: each thread places `items_per_thread` consecutive elements of
-/// the concatenation [left | right] at position + rank.
+/// The number of left elements among the first `diagonal` outputs of the stable merge of
+/// `left[0, left_count)` and `right[0, right_count)`: the merge-path split [GPM11's
+/// contemporaries, ModernGPU], one binary search along the diagonal.
+template <class Key>
+OOC_HD OOC_FORCE_INLINE std::uint64_t merge_path_split(const Key* left, std::uint64_t left_count, const Key* right,
+                                                      std::uint64_t right_count, std::uint64_t diagonal) {
+  std::uint64_t lo = diagonal > right_count ? diagonal - right_count : 0;
+  std::uint64_t hi = diagonal < left_count ? diagonal : left_count;
+  while (lo < hi) {
+    const std::uint64_t mid = lo + (hi - lo) / 2;
+    // left[mid] goes out before right[diagonal - 1 - mid] (ties go left): more left ones.
+    if (!(right[diagonal - 1 - mid] < left[mid]))
+      lo = mid + 1;
+    else
+      hi = mid;
+  }
+  return lo;
+}
+
+/// Kernel of `merge_by_rank`: each thread writes `items_per_thread` consecutive output
+/// slots. Its first slot's split between the runs comes from one binary search (the
+/// ranks of the elements there); from there a two-pointer walk hands every element its
+/// slot P + R — its position in its own run plus its rank in the other — exactly the
+/// slots of Figure 2, at a compare per element instead of a binary search.
 template <class Key, class Value>
 struct MergeByRankKernel {
   static constexpr std::uint32_t block_threads = 64;
-  /// Consecutive elements a thread places: its first rank costs a binary search over the
-  /// other run (cache misses on a large run), the others a gallop from the previous rank,
-  /// so long runs amortise the search.
-  static constexpr std::uint32_t items_per_thread = 256;
+  static constexpr std::uint32_t items_per_thread = 256;  ///< Consecutive output slots a thread writes.
 
   const Key* left_keys;
   const Value* left_values;
@@ -73,29 +75,23 @@ struct MergeByRankKernel {
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
       const std::uint64_t total = left_count + right_count;
-      std::uint64_t first = block.global_thread(t) * items_per_thread;
-      std::uint64_t last = first + items_per_thread < total ? first + items_per_thread : total;
-      std::uint64_t rank = 0;
-      bool have_rank = false;
-      for (std::uint64_t i = first; i < last; ++i) {
-        const bool from_left = i < left_count;
-        if (from_left) {
-          // Rank among right keys: strictly smaller ones (left goes first on ties).
-          Key key = left_keys[i];
-          rank = have_rank ? detail::advance_rank(right_keys, right_count, rank, key, false)
-                           : detail::rank_in(right_keys, 0, right_count, key, false);
-          out_keys[i + rank] = key;
-          out_values[i + rank] = left_values[i];
+      const std::uint64_t first = block.global_thread(t) * items_per_thread;
+      if (first >= total) return;
+      const std::uint64_t last = first + items_per_thread < total ? first + items_per_thread : total;
+      std::uint64_t i = merge_path_split(left_keys, left_count, right_keys, right_count, first);
+      std::uint64_t j = first - i;
+      for (std::uint64_t slot = first; slot < last; ++slot) {
+        // Ties go left, so the merge is stable.
+        const bool take_left = i < left_count && (j >= right_count || !(right_keys[j] < left_keys[i]));
+        if (take_left) {
+          out_keys[slot] = left_keys[i];
+          out_values[slot] = left_values[i];
+          ++i;
         } else {
-          std::uint64_t j = i - left_count;
-          if (j == 0) have_rank = false;  // crossed from the left run into the right one
-          Key key = right_keys[j];
-          rank = have_rank ? detail::advance_rank(left_keys, left_count, rank, key, true)
-                           : detail::rank_in(left_keys, 0, left_count, key, true);
-          out_keys[j + rank] = key;
-          out_values[j + rank] = right_values[j];
+          out_keys[slot] = right_keys[j];
+          out_values[slot] = right_values[j];
+          ++j;
         }
-        have_rank = true;
       }
     });
   }
