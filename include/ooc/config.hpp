@@ -76,6 +76,15 @@ OOC_HD inline float bits_float(std::uint32_t u) {
 #endif
 }
 
+/// Leading zero bits of a nonzero 64-bit word (the highest differing bit of two codes).
+OOC_HD inline std::uint32_t count_leading_zeros64(std::uint64_t x) {
+#if defined(__CUDA_ARCH__)
+  return std::uint32_t(__clzll(static_cast<long long>(x)));
+#else
+  return std::uint32_t(__builtin_clzll(x));
+#endif
+}
+
 /// The library version as a single number, major * 10000 + minor * 100 + patch.
 inline constexpr int version = OOC_VERSION_MAJOR * 10000 + OOC_VERSION_MINOR * 100 + OOC_VERSION_PATCH;
 

@@ -69,7 +69,7 @@ struct DescriptorLevel {
 /// The level (0 = the code's top bit, bit 59) of the highest bit set in `x` (nonzero):
 /// the level at which two codes whose xor is `x` first differ.
 OOC_HD inline std::uint32_t morton_split_level(std::uint64_t x) {
-  return std::uint32_t(__builtin_clzll(x)) - (64u - morton_code_bits);
+  return count_leading_zeros64(x) - (64u - morton_code_bits);
 }
 
 /// Slots of level l for N codes: min(2^l, N - 1) (a level has at most one split per
