@@ -5,7 +5,7 @@
 // (radix_tree_split) and stops at the same cut. Rates as `codes` (codes per second).
 //
 //   stage1/<M>/1   arena holds everything (one bucket)
-//   stage1/<M>/16  the least arena, buckets of N/16 codes (16 uploads of the codes)
+//   stage1/<M>/16  root_treelet_min_arena_bytes (enough for any codes), buckets of N/16 codes
 //   serial/<M>     the host baseline
 #include <benchmark/benchmark.h>
 

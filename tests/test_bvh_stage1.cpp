@@ -238,13 +238,14 @@ TEST_CASE("stage 1: bit-identical on every equivalent device, for any bucket siz
     const std::uint32_t root_bits = 20;
     ooc::BlockDescriptorConfig config;
     config.root_bits = root_bits;
-    const std::uint64_t least = ooc::root_treelet_min_arena_bytes<Device>(codes.size(), config);
     const Run first = run_stage1(codes, root_bits, 64 << 20);
+    const std::uint64_t least = ooc::root_treelet_arena_bytes<Device>(codes.size(), first.stats.cells, config);
+    CHECK(least <= ooc::root_treelet_min_arena_bytes<Device>(codes.size(), config));
     CHECK(treelet_error(codes, first.treelet, root_bits) == "");
     CHECK(first.stats.buckets == 1);
     for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
       const Run other = run_stage1(codes, root_bits, least, 3001, options);
-      CHECK(other.stats.buckets == 7);
+      CHECK(other.stats.buckets >= 7);  // buckets of at most 3001 codes, fewer where the arena says so
       CHECK(same_nodes(first.treelet, other.treelet));
     }
     // The least arena with the largest buckets it allows.
@@ -276,18 +277,27 @@ TEST_CASE("stage 1: at few root bits the least arena itself forces several bucke
 TEST_CASE("stage 1: an arena too small for the descriptor is refused with the bytes needed") {
   const auto codes = make_codes(Pattern::random60, 5000, 9);
   ooc::BlockDescriptorConfig config;
-  const std::uint64_t least = ooc::root_treelet_min_arena_bytes<Device>(codes.size(), config);
+  const Run probe = run_stage1(codes, config.root_bits, 64 << 20);
+  // The exact need of these codes (below the bound for any codes), and one byte less.
+  const std::uint64_t least = ooc::root_treelet_arena_bytes<Device>(codes.size(), probe.stats.cells, config);
   CHECK(least > ooc::block_descriptor_bytes<Device>(codes.size(), config));
+  CHECK(least < ooc::root_treelet_min_arena_bytes<Device>(codes.size(), config));
   Device device = ooc_test::make_device();
-  ooc::DeviceArena<Device> arena(device, least - 1);
-  try {
-    (void)ooc::emit_root_treelet(arena, codes.data(), codes.size(), config);
-    FAIL("no error");
-  } catch (const ooc::Stage1ArenaTooSmall& e) {
-    CHECK(e.needed() == least);
-    CHECK(std::string(e.what()).find(std::to_string(least)) != std::string::npos);
+  for (std::uint64_t capacity : {least - 1, ooc::block_descriptor_min_arena_bytes<Device>(codes.size(), config) - 1}) {
+    ooc::DeviceArena<Device> arena(device, capacity);
+    try {
+      (void)ooc::emit_root_treelet(arena, codes.data(), codes.size(), config);
+      FAIL("no error");
+    } catch (const ooc::Stage1ArenaTooSmall& e) {
+      // After the descriptor: the exact need; before any work: the descriptor's least.
+      const std::uint64_t expected =
+          capacity == least - 1 ? least : ooc::block_descriptor_min_arena_bytes<Device>(codes.size(), config);
+      CHECK(e.needed() == expected);
+      CHECK(e.available() == capacity);
+      CHECK(std::string(e.what()).find(std::to_string(expected)) != std::string::npos);
+    }
+    CHECK(arena.used() == 0);
   }
-  CHECK(arena.used() == 0);
   // The descriptor alone: its least free bytes, and one byte less refused.
   {
     const std::uint64_t least_fill = ooc::block_descriptor_min_arena_bytes<Device>(codes.size(), config);

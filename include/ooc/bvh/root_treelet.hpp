@@ -122,24 +122,33 @@ std::uint64_t treelet_emission_bytes(std::uint64_t cells) {
 
 }  // namespace detail
 
-/// The least free arena bytes with which `emit_root_treelet` of N codes succeeds for any
-/// codes: the descriptor with the larger of a one-code bucket and the emission of a full
-/// descriptor.
+/// The free arena bytes `emit_root_treelet` of N codes needs when their descriptor fills
+/// `cells` cells: the descriptor with the larger of a one-code bucket and the emission of
+/// 2 cells + 1 nodes.
 template <class Device>
-std::uint64_t root_treelet_min_arena_bytes(std::uint64_t n, const BlockDescriptorConfig& config = {}) {
+std::uint64_t root_treelet_arena_bytes(std::uint64_t n, std::uint64_t cells, const BlockDescriptorConfig& config = {}) {
   if (n == 0) return 0;
-  const std::uint64_t slots = descriptor_slots(n, config.root_bits);
   return detail::descriptor_bytes<Device>(n, config.root_bits) +
          std::max(detail::descriptor_bucket_bytes<Device>(1, n, config.root_bits),
-                  detail::treelet_emission_bytes<Device>(slots));
+                  detail::treelet_emission_bytes<Device>(cells));
+}
+
+/// The free arena bytes with which `emit_root_treelet` of any N codes succeeds (a full
+/// descriptor: `descriptor_slots` cells).
+template <class Device>
+std::uint64_t root_treelet_min_arena_bytes(std::uint64_t n, const BlockDescriptorConfig& config = {}) {
+  return root_treelet_arena_bytes<Device>(n, descriptor_slots(n, config.root_bits), config);
 }
 
 /// Stage 1 over the N sorted 60-bit `codes` in host memory: fills the block descriptor
 /// bucket by bucket, emits the root treelet level by level and brings it to the host.
 /// Everything it takes from the arena goes back before it returns. Throws
-/// Stage1ArenaTooSmall (with the bytes needed, `root_treelet_min_arena_bytes`) when the
-/// arena's free bytes cannot hold it, std::invalid_argument on unsorted codes, codes of
-/// more than 60 bits or N above `bvh_max_primitives`.
+/// Stage1ArenaTooSmall when the arena's free bytes cannot hold it: before any work when
+/// they cannot hold the descriptor and a one-code bucket (`block_descriptor_min_arena_bytes`,
+/// a lower bound), else once the descriptor is filled, with the exact bytes these codes
+/// need (`root_treelet_arena_bytes` of its cells; `root_treelet_min_arena_bytes` is enough
+/// for any codes). Throws std::invalid_argument on unsorted codes, codes of more than 60
+/// bits or N above `bvh_max_primitives`.
 template <class Device>
 RootTreelet emit_root_treelet(DeviceArena<Device>& arena, const std::uint64_t* codes, std::uint64_t n,
                               const BlockDescriptorConfig& config = {}, RootTreeletStats* stats_out = nullptr) {
@@ -155,15 +164,17 @@ RootTreelet emit_root_treelet(DeviceArena<Device>& arena, const std::uint64_t* c
     return treelet;
   }
   const TrafficCounts before = arena.traffic().total();
-  const std::uint64_t need = root_treelet_min_arena_bytes<Device>(n, config);
-  if (need > arena.free_bytes())
-    throw Stage1ArenaTooSmall("ooc: stage 1 of " + std::to_string(n) + " codes at root_bits " +
-                                  std::to_string(config.root_bits) + " needs an arena of at least " +
-                                  std::to_string(need) + " free bytes (" + format_bytes(need) + ": block descriptor " +
-                                  std::to_string(block_descriptor_bytes<Device>(n, config)) + " bytes), given " +
-                                  std::to_string(arena.free_bytes()) + " bytes (" + format_bytes(arena.free_bytes()) +
-                                  ")",
-                              need, arena.free_bytes());
+  const std::uint64_t free = arena.free_bytes();
+  auto too_small = [&](std::uint64_t need, const char* what) {
+    return Stage1ArenaTooSmall("ooc: stage 1 of " + std::to_string(n) + " codes at root_bits " +
+                                   std::to_string(config.root_bits) + " needs an arena of " + what + " " +
+                                   std::to_string(need) + " free bytes (" + format_bytes(need) +
+                                   ": block descriptor " + std::to_string(block_descriptor_bytes<Device>(n, config)) +
+                                   " bytes), given " + std::to_string(free) + " bytes (" + format_bytes(free) + ")",
+                               need, free);
+  };
+  const std::uint64_t least = block_descriptor_min_arena_bytes<Device>(n, config);
+  if (least > free) throw too_small(least, "at least");
   ArenaScope<Device> scope(arena);
   // Step 1: the block descriptor (the buckets' buffers are gone when it returns).
   const BlockDescriptor descriptor = fill_block_descriptor(arena, scope, codes, n, config);
@@ -171,6 +182,8 @@ RootTreelet emit_root_treelet(DeviceArena<Device>& arena, const std::uint64_t* c
   stats.bucket_codes = descriptor.bucket_codes;
   stats.cells = descriptor.cell_count;
   stats.descriptor_bytes = block_descriptor_bytes<Device>(n, config);
+  const std::uint64_t need = root_treelet_arena_bytes<Device>(n, descriptor.cell_count, config);
+  if (need > free) throw too_small(need, "for these codes");
 
   // Step 2: the treelet, one task-queue level at a time; node 0 is the root.
   const std::uint64_t node_count = 2 * descriptor.cell_count + 1;
