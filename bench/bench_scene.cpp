@@ -218,7 +218,9 @@ void BM_procedural_soup(benchmark::State& state) {
 }
 BENCHMARK(BM_procedural_soup)->Arg(1000000)->Unit(benchmark::kMillisecond);
 
-// The setup stage on the CPU SIMT device; second axis: arena = everything / that.
+// The setup stage on the CPU SIMT device; first axis: arena = everything / that; second:
+// how the geometry goes up (SetupGeometryMode: 0 automatic, 3 corners, the plain design as
+// the baseline in the same run).
 void BM_setup(benchmark::State& state) {
   static ooc::Scene scene = ooc::make_procedural_scene(ooc::default_scene_spec);
   const std::uint64_t n = scene.triangle_count();
@@ -228,17 +230,22 @@ void BM_setup(benchmark::State& state) {
   std::vector<ooc::Aabb> boxes(n);
   std::vector<ooc::Vec3f> centroids(n);
   std::vector<std::uint64_t> codes(n);
+  ooc::SetupConfig config;
+  config.geometry = ooc::SetupGeometryMode(state.range(1));
   ooc::SetupResult r;
   for (auto _ : state) {
     arena.traffic().reset();
-    r = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{boxes.data(), centroids.data(), codes.data()});
+    r = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{boxes.data(), centroids.data(), codes.data()}, config);
     benchmark::DoNotOptimize(codes.data());
   }
   rates(state, 0, double(n));
   state.counters["buckets"] = double(r.buckets);
+  state.counters["resident"] = r.resident ? 1 : 0;
   state.counters["traffic_bytes_per_tri"] = double(arena.traffic().total().bytes()) / double(n);
+  state.counters["h2d_bytes_per_tri"] = double(arena.traffic().total().to_device.bytes) / double(n);
+  state.counters["scene_bytes_per_tri"] = double(scene.bytes()) / double(n);
 }
-BENCHMARK(BM_setup)->Arg(1)->Arg(16)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_setup)->Args({1, 0})->Args({1, 3})->Args({16, 0})->Args({16, 3})->Unit(benchmark::kMillisecond);
 
 // Baseline: the same results by a plain serial host loop.
 void BM_setup_serial_loop(benchmark::State& state) {

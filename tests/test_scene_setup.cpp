@@ -8,6 +8,8 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <string>
+#include <utility>
 #include <vector>
 
 #include <ooc/memory.hpp>
@@ -186,4 +188,220 @@ TEST_CASE("setup: extreme scenes give codes in range, and an arena too small is 
   std::vector<std::uint64_t> codes(scene.triangle_count());
   CHECK_THROWS_AS(ooc::compute_scene_setup(small, scene, ooc::SetupOutputs{nullptr, nullptr, codes.data()}),
                   ooc::ArenaOverflow);
+}
+
+// ---- How the geometry goes up: resident, streamed (indices + vertex range, or corners), corners.
+
+namespace {
+
+// A w x h grid mesh (2 triangles a cell, row by row) between `pad` unreferenced vertices at
+// +-1e30 on each side (a kernel that read one would spoil the bounds); optionally 64-bit
+// indices, and optionally the triangles interleaved from both ends, so that every bucket of
+// two or more references nearly the whole vertex range.
+ooc::Scene grid_scene(std::uint64_t w, std::uint64_t h, std::uint64_t pad, bool wide, bool scatter) {
+  const std::uint64_t vertices = w * h + 2 * pad, triangles = 2 * (w - 1) * (h - 1);
+  ooc::Scene s = ooc::Scene::allocate(ooc::SceneLayout::make(vertices, triangles, 0, 0, 0, wide));
+  float* p = s.mutable_positions();
+  for (std::uint64_t v = 0; v < vertices; ++v) {
+    const bool before = v < pad, after = v >= pad + w * h;
+    const std::uint64_t g = v - pad, x = g % w, y = g / w;
+    const float far = before ? 1e30f : -1e30f;
+    p[3 * v] = before || after ? far : 0.5f * float(x);
+    p[3 * v + 1] = before || after ? -far : 0.25f * float(y) - 3.0f;
+    p[3 * v + 2] = before || after ? far : 0.1f * float((x * 7 + y * 3) % 5);
+  }
+  std::vector<std::uint64_t> corners;
+  for (std::uint64_t y = 0; y + 1 < h; ++y)
+    for (std::uint64_t x = 0; x + 1 < w; ++x) {
+      const std::uint64_t a = pad + y * w + x, b = a + 1, c = a + w, d = c + 1;
+      for (std::uint64_t v : {a, b, c, b, d, c}) corners.push_back(v);
+    }
+  for (std::uint64_t k = 0; k < triangles; ++k) {
+    const std::uint64_t t = !scatter ? k : (k % 2 == 0 ? k / 2 : triangles - 1 - k / 2);
+    for (std::uint32_t c = 0; c < 3; ++c) s.set_index(ooc::SceneArray::indices, 3 * k + c, corners[3 * t + c]);
+  }
+  s.set_bounds(s.compute_bounds());
+  return s;
+}
+
+template <class Device>
+Setup run_setup_mode(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket,
+                     ooc::SetupGeometryMode mode) {
+  ooc::DeviceArena<Device> arena(device, arena_bytes);
+  Setup s;
+  s.boxes.resize(scene.triangle_count());
+  s.centroids.resize(scene.triangle_count());
+  s.codes.resize(scene.triangle_count());
+  ooc::SetupConfig config;
+  config.bucket_triangles = bucket;
+  config.geometry = mode;
+  s.result = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{s.boxes.data(), s.centroids.data(), s.codes.data()},
+                                      config);
+  s.traffic = arena.traffic().total();
+  CHECK(arena.used() == 0);
+  CHECK(arena.peak() <= arena_bytes);
+  return s;
+}
+
+// Serial oracle of the vertices triangles [first, first + count) reference.
+std::pair<std::uint64_t, std::uint64_t> serial_range(const ooc::Scene& scene, std::uint64_t first, std::uint64_t count) {
+  std::uint64_t lo = ~std::uint64_t(0), hi = 0;
+  for (std::uint64_t i = 3 * first; i < 3 * (first + count); ++i) {
+    lo = std::min(lo, scene.index_of(ooc::SceneArray::indices, i));
+    hi = std::max(hi, scene.index_of(ooc::SceneArray::indices, i));
+  }
+  return {lo, hi + 1};
+}
+
+// Bytes up of a streamed setup by the rule: the keys; each bucket once in pass 1, as its
+// index slice (16-byte aligned) + vertex range when that is at most its corners, else as
+// corners; and again in pass 2, except the last bucket, which is still resident.
+std::uint64_t expected_streamed_up(const ooc::Scene& scene, std::uint64_t bucket, bool corners_only,
+                                   std::uint64_t* indexed = nullptr) {
+  const std::uint64_t n = scene.triangle_count(), ib = scene.index_bytes();
+  std::uint64_t up = 4 * ooc::bounds_slot_count;
+  for (std::uint64_t first = 0; first < n; first += bucket) {
+    const std::uint64_t count = std::min(bucket, n - first);
+    const auto range = serial_range(scene, first, count);
+    const std::uint64_t sliced = (3 * count * ib + 15) / 16 * 16 + 12 * (range.second - range.first);
+    const bool as_slice = !corners_only && sliced <= 36 * count;
+    if (indexed != nullptr && as_slice) ++*indexed;
+    const std::uint64_t bytes = as_slice ? 3 * count * ib + 12 * (range.second - range.first) : 36 * count;
+    up += first + count < n ? 2 * bytes : bytes;
+  }
+  return up;
+}
+
+}  // namespace
+
+TEST_CASE("setup: resident, streamed and corner geometry give the same bits; traffic follows the rule") {
+  using Mode = ooc::SetupGeometryMode;
+  struct Case {
+    const char* name;
+    ooc::Scene scene;
+  };
+  Case cases[] = {{"grid", grid_scene(40, 30, 5, false, false)},
+                  {"grid 64-bit", grid_scene(33, 17, 3, true, false)},
+                  {"grid scattered", grid_scene(37, 21, 2, false, true)},
+                  {"soup", ooc::make_procedural_scene("builtin:soup:triangles=1500:seed=9")},
+                  {"identical", ooc::make_procedural_scene("builtin:identical:triangles=600")}};
+  for (const Case& c : cases) {
+    CAPTURE(std::string(c.name));
+    const ooc::Scene& scene = c.scene;
+    const std::uint64_t n = scene.triangle_count();
+    const auto all = serial_range(scene, 0, n);
+    const std::uint64_t scene_up = 4 * ooc::bounds_slot_count + 3 * n * scene.index_bytes() + 12 * (all.second - all.first);
+    const std::uint64_t big = std::max(ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(n),
+                                       ooc::setup_resident_bytes<ooc::CpuSimtDevice>(scene, n)) + 4096;
+    const std::uint64_t small = big / 16;
+    ooc::CpuSimtDevice reference_device = ooc_test::make_device();
+    const Setup reference = run_setup_mode(reference_device, scene, big, 0, Mode::corners);
+    check_against_serial(scene, reference);
+    CHECK(reference.result.buckets == 1);
+    CHECK(reference.traffic.to_device.bytes == 4 * ooc::bounds_slot_count + 36 * n);
+    for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
+      ooc::CpuSimtDevice device(options);
+      for (Mode mode : {Mode::automatic, Mode::resident, Mode::streamed, Mode::corners})
+        for (std::uint64_t arena : {big, small})
+          for (std::uint64_t bucket : {std::uint64_t(0), std::uint64_t(97)}) {
+            if (arena == small && bucket != 0) continue;  // small: the largest bucket that fits
+            if (mode == Mode::resident && arena == small) continue;  // does not fit: checked below
+            CAPTURE(int(mode));
+            CAPTURE(arena);
+            CAPTURE(bucket);
+            const Setup s = run_setup_mode(device, scene, arena, bucket, mode);
+            CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
+            CHECK(same_bits(s.boxes.data(), reference.boxes.data(), n * sizeof(ooc::Aabb)));
+            CHECK(same_bits(s.centroids.data(), reference.centroids.data(), n * sizeof(ooc::Vec3f)));
+            CHECK(same_bits(&s.result.bounds, &reference.result.bounds, sizeof(ooc::Aabb)));
+            CHECK(same_bits(&s.result.centroid_bounds, &reference.result.centroid_bounds, sizeof(ooc::Aabb)));
+            CHECK(s.result.buckets == (n + s.result.bucket_triangles - 1) / s.result.bucket_triangles);
+            // Resident when asked, or automatic with no bucket in an arena that holds it all,
+            // where the scene is smaller than its corners (not a soup).
+            const bool resident =
+                mode == Mode::resident ||
+                (mode == Mode::automatic && bucket == 0 && arena == big && scene_up < reference.traffic.to_device.bytes);
+            CHECK(s.result.resident == resident);
+            // Automatic never moves more than the corner design in the same arena.
+            if (mode == Mode::automatic && bucket == 0)
+              CHECK(s.traffic.to_device.bytes <=
+                    expected_streamed_up(scene, run_setup_mode(device, scene, arena, 0, Mode::corners).result.bucket_triangles, true));
+            if (bucket != 0) CHECK(s.result.bucket_triangles == std::min(bucket, n));
+            std::uint64_t indexed = 0;
+            const std::uint64_t expected =
+                resident ? scene_up
+                         : expected_streamed_up(scene, s.result.bucket_triangles, mode == Mode::corners, &indexed);
+            CHECK(s.traffic.to_device.bytes == expected);
+            CHECK(s.result.indexed_buckets == indexed);
+            // Down: the keys and each output once.
+            CHECK(s.traffic.to_host.bytes == 4 * ooc::bounds_slot_count + n * (sizeof(ooc::Aabb) + 12 + 8));
+          }
+    }
+    // The streamed rule's choices, independently: a grid in row order goes up as indices
+    // and vertex ranges; a soup (3 vertices of its own a triangle) and the scattered grid
+    // as corners, so they never move more than the corner design.
+    std::uint64_t indexed = 0;
+    const std::uint64_t streamed_up = expected_streamed_up(scene, 97, false, &indexed);
+    const std::uint64_t buckets = (n + 96) / 97;
+    const std::string name = c.name;
+    if (name == "grid" || name == "grid 64-bit") {
+      CHECK(indexed >= buckets - 1);
+      CHECK(streamed_up < expected_streamed_up(scene, 97, true));
+      CHECK(scene_up < reference.traffic.to_device.bytes);
+    }
+    if (name == "soup") CHECK(indexed == 0);
+    if (name == "soup") CHECK(scene_up > reference.traffic.to_device.bytes);
+  }
+}
+
+TEST_CASE("setup: the resident scene at the edge of the arena, and errors") {
+  using Mode = ooc::SetupGeometryMode;
+  const ooc::Scene scene = grid_scene(23, 19, 4, false, false);
+  const std::uint64_t n = scene.triangle_count();
+  ooc::CpuSimtDevice device = ooc_test::make_device();
+  const Setup reference = run_setup_mode(device, scene, 1 << 20, 0, Mode::corners);
+  check_against_serial(scene, reference);
+  // Exactly the resident bytes with outputs for all: one resident bucket.
+  const std::uint64_t exact = ooc::setup_resident_bytes<ooc::CpuSimtDevice>(scene, n);
+  CHECK(exact % 256 == 0);
+  Setup s = run_setup_mode(device, scene, exact, 0, Mode::automatic);
+  CHECK(s.result.resident);
+  CHECK(s.result.buckets == 1);
+  CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
+  // One alignment unit less: automatic streams (outputs for fewer than all triangles would
+  // be left, below min_resident_bucket), resident keeps the scene with output buckets.
+  s = run_setup_mode(device, scene, exact - 256, 0, Mode::automatic);
+  CHECK_FALSE(s.result.resident);
+  CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
+  s = run_setup_mode(device, scene, exact - 256, 0, Mode::resident);
+  CHECK(s.result.resident);
+  CHECK(s.result.buckets > 1);
+  CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
+  CHECK(same_bits(s.boxes.data(), reference.boxes.data(), n * sizeof(ooc::Aabb)));
+  // Room for the resident geometry but not for one triangle's outputs: ArenaOverflow before
+  // anything goes up, arena left as it was.
+  {
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, ooc::setup_resident_bytes<ooc::CpuSimtDevice>(scene, 0));
+    std::vector<std::uint64_t> codes(n);
+    ooc::SetupConfig config;
+    config.geometry = Mode::resident;
+    CHECK_THROWS_AS(ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{nullptr, nullptr, codes.data()}, config),
+                    ooc::ArenaOverflow);
+    CHECK(arena.used() == 0);
+    CHECK(arena.traffic().total().to_device.bytes == 0);
+  }
+  // An index out of range is refused, and the arena left as it was.
+  {
+    ooc::Scene bad = grid_scene(5, 4, 0, false, false);
+    bad.set_index(ooc::SceneArray::indices, 7, bad.vertex_count());
+    for (Mode mode : {Mode::automatic, Mode::streamed}) {
+      ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 1 << 20);
+      std::vector<std::uint64_t> codes(bad.triangle_count());
+      ooc::SetupConfig config;
+      config.geometry = mode;
+      CHECK_THROWS_AS(ooc::compute_scene_setup(arena, bad, ooc::SetupOutputs{nullptr, nullptr, codes.data()}, config),
+                      std::invalid_argument);
+      CHECK(arena.used() == 0);
+    }
+  }
 }

@@ -1,10 +1,14 @@
 /// \file
 /// The setup stage of the build ("AABBs & Morton codes setup", Table 3 of §7): the bounds
 /// of the scene and of the triangle centroids, then each triangle's box, centroid and
-/// 60-bit Morton code. Both passes run on the device bucket by bucket through the arena:
-/// the host gathers a bucket's corners (9 floats a triangle, whatever the index width),
-/// uploads them, the kernels run, the results come back; so a scene of any size goes
-/// through an arena of any capacity that holds one bucket.
+/// 60-bit Morton code. Both passes run on the device through the arena. When the scene's
+/// indices and the vertex range they reference fit beside the outputs, they are uploaded
+/// once and both passes read corners through the index buffer on the device (traffic up =
+/// the scene's bytes). Otherwise the scene streams bucket by bucket: a bucket goes up as its
+/// index slice plus the vertex range it references when that is smaller than its corners
+/// (9 floats a triangle), else as gathered corners; pass 2 starts with pass 1's last bucket,
+/// still resident. So a scene of any size goes through an arena of any capacity that holds
+/// one bucket, and the results do not depend on how it went up.
 #pragma once
 
 #include <omp.h>
@@ -50,7 +54,36 @@ enum BoundsSlot : std::uint32_t {
   bounds_slot_count = 12,   ///< Keys in the reduction.
 };
 
-/// Kernel: reduces the boxes and centroids of `n` triangles (corners, 3 a triangle) into
+/// Where a kernel reads the corners of its triangles (a POD view into device memory): either
+/// gathered corners (3 a triangle), or an index slice into a vertex range [vertex_base, ...).
+struct SetupGeometry {
+  const Vec3f* corners = nullptr;    ///< 3 corners per triangle; nullptr: read through `indices`.
+  const float* positions = nullptr;  ///< 3 floats per vertex, from vertex `vertex_base` on.
+  const void* indices = nullptr;     ///< 3 indices per triangle, `index_bytes` wide (scene vertex ids).
+  std::uint64_t vertex_base = 0;     ///< Scene id of the first vertex in `positions`.
+  std::uint32_t index_bytes = 4;     ///< 4 or 8.
+
+  /// Corner `c` (0..2) of triangle `i` of the view.
+  OOC_HD Vec3f corner(std::uint64_t i, std::uint32_t c) const {
+    if (corners != nullptr) return corners[3 * i + c];
+    const std::uint64_t v = (index_bytes == 4 ? std::uint64_t(static_cast<const std::uint32_t*>(indices)[3 * i + c])
+                                              : static_cast<const std::uint64_t*>(indices)[3 * i + c]) -
+                            vertex_base;
+    return {positions[3 * v], positions[3 * v + 1], positions[3 * v + 2]};
+  }
+  /// The view from its triangle `first` on.
+  OOC_HD SetupGeometry from(std::uint64_t first) const {
+    SetupGeometry g = *this;
+    if (corners != nullptr)
+      g.corners = corners + 3 * first;
+    else
+      g.indices = static_cast<const unsigned char*>(indices) + 3 * first * index_bytes;
+    return g;
+  }
+};
+
+/// Kernel: reduces the boxes and centroids of `n` triangles (corners read from a
+/// `SetupGeometry`) into
 /// 12 order keys (`BoundsSlot`), one tree reduction per block and one atomic min per
 /// block and slot.
 struct SceneBoundsKernel {
@@ -60,9 +93,9 @@ struct SceneBoundsKernel {
   struct Shared {
     std::uint32_t key[bounds_slot_count][block_threads];
   };
-  const Vec3f* corners;  ///< 3 corners per triangle, in device memory.
-  std::uint64_t n;       ///< Triangles.
-  std::uint32_t* keys;   ///< 12 keys in device memory, initialised to all-ones.
+  SetupGeometry geometry;  ///< The triangles' corners, in device memory.
+  std::uint64_t n;         ///< Triangles.
+  std::uint32_t* keys;     ///< 12 keys in device memory, initialised to all-ones.
 
   /// Runs one block.
   template <class Block>
@@ -74,7 +107,7 @@ struct SceneBoundsKernel {
         return;
       }
       Aabb box = Aabb::empty();
-      for (std::uint32_t c = 0; c < 3; ++c) box.grow(corners[3 * i + c]);
+      for (std::uint32_t c = 0; c < 3; ++c) box.grow(geometry.corner(i, c));
       const Vec3f centroid = triangle_centroid(box);
       for (int a = 0; a < 3; ++a) {
         shared.key[bounds_lo + a][t] = float_order_key(box.lo[a]);
@@ -98,10 +131,10 @@ struct SceneBoundsKernel {
   }
 };
 
-/// Kernel: each triangle's box, centroid and Morton code from its corners.
+/// Kernel: each triangle's box, centroid and Morton code from its corners (`SetupGeometry`).
 struct TriangleSetupKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
-  const Vec3f* corners;       ///< 3 corners per triangle, in device memory.
+  SetupGeometry geometry;     ///< The triangles' corners, in device memory.
   std::uint64_t n;            ///< Triangles.
   MortonQuantizer quantizer;  ///< Of the whole scene's centroid bounds.
   Aabb* boxes;                ///< Out: n boxes (device), or nullptr.
@@ -115,7 +148,7 @@ struct TriangleSetupKernel {
       const std::uint64_t i = block.global_thread(t);
       if (i >= n) return;
       Aabb box = Aabb::empty();
-      for (std::uint32_t c = 0; c < 3; ++c) box.grow(corners[3 * i + c]);
+      for (std::uint32_t c = 0; c < 3; ++c) box.grow(geometry.corner(i, c));
       const Vec3f centroid = triangle_centroid(box);
       if (boxes != nullptr) boxes[i] = box;
       if (centroids != nullptr) centroids[i] = centroid;
@@ -124,11 +157,26 @@ struct TriangleSetupKernel {
   }
 };
 
+/// How the setup stage brings the scene's geometry to the device.
+enum class SetupGeometryMode : std::uint32_t {
+  automatic = 0,  ///< Resident when the scene fits beside the outputs and moves fewer bytes so (no bucket given), else streamed.
+  resident = 1,   ///< Indices and the vertex range they reference uploaded once; ArenaOverflow when they do not fit.
+  streamed = 2,   ///< Bucket by bucket, each as its index slice plus vertex range or as corners, whichever is smaller.
+  corners = 3,    ///< Bucket by bucket, always as gathered corners (the plain design: a baseline for tests and benchmarks).
+};
+
 /// How the setup stage runs.
 struct SetupConfig {
-  /// Triangles per bucket; 0 = as many as the arena's largest free block holds. The paper
-  /// sorts buckets of S_b = 32M keys (§5.1); setup only needs its bucket to fit.
+  /// Triangles per bucket; 0 = as many as the arena's largest free block holds. Streamed:
+  /// the geometry bucket; resident: the output bucket (boxes, centroids, codes). Under
+  /// `automatic` a nonzero value streams. The paper sorts buckets of S_b = 32M keys (§5.1);
+  /// setup only needs its bucket to fit.
   std::uint64_t bucket_triangles = 0;
+  SetupGeometryMode geometry = SetupGeometryMode::automatic;  ///< Resident, streamed or as corners.
+  /// `automatic` keeps the scene resident only when the room left beside it holds outputs
+  /// for this many triangles (or all of them): below that, streaming's larger buckets make
+  /// far fewer launches for at most 36 more bytes up a triangle.
+  std::uint64_t min_resident_bucket = 65536;
   bool boxes = true;      ///< Produce each triangle's box.
   bool centroids = true;  ///< Produce each triangle's centroid.
 };
@@ -145,11 +193,14 @@ struct SetupOutputs {
 struct SetupResult {
   Aabb bounds = Aabb::empty();           ///< Bounds of every triangle.
   Aabb centroid_bounds = Aabb::empty();  ///< Bounds of the centroids (what codes quantize).
-  std::uint64_t buckets = 0;             ///< Buckets per pass.
+  std::uint64_t buckets = 0;             ///< Buckets per pass (resident: output buckets of pass 2).
   std::uint64_t bucket_triangles = 0;    ///< Triangles per bucket.
+  bool resident = false;                 ///< The geometry went up once and stayed (else it streamed).
+  std::uint64_t indexed_buckets = 0;     ///< Streamed buckets that went up as indices + vertex range (not corners).
 };
 
-/// Arena bytes one bucket of `triangles` needs (corners, boxes, centroids, codes, keys).
+/// Arena bytes one streamed bucket of `triangles` needs (its geometry at worst, as corners,
+/// boxes, centroids, codes, keys).
 template <class Device>
 std::uint64_t setup_bucket_bytes(std::uint64_t triangles, bool boxes = true, bool centroids = true) {
   using Arena = DeviceArena<Device>;
@@ -159,6 +210,12 @@ std::uint64_t setup_bucket_bytes(std::uint64_t triangles, bool boxes = true, boo
          Arena::template footprint<std::uint32_t>(bounds_slot_count);
 }
 
+/// A range of vertex ids [begin, end).
+struct VertexRange {
+  std::uint64_t begin = 0;  ///< First vertex.
+  std::uint64_t end = 0;    ///< One past the last vertex.
+};
+
 namespace detail {
 // Gathers the corners of triangles [first, first + count) into `out` (host, parallel).
 inline void gather_corners(const TriangleView& view, std::uint64_t first, std::uint64_t count, Vec3f* out) {
@@ -167,12 +224,76 @@ inline void gather_corners(const TriangleView& view, std::uint64_t first, std::u
   for (std::int64_t k = 0; k < n; ++k)
     for (std::uint32_t c = 0; c < 3; ++c) out[3 * k + c] = view.corner(first + std::uint64_t(k), c);
 }
+
+// The vertices that triangles [first, first + count) reference, from lowest to highest id
+// (host, parallel; min and max do not depend on the order). Throws on an index out of range.
+inline VertexRange referenced_vertices(const TriangleView& view, std::uint64_t first, std::uint64_t count) {
+  if (count == 0) return {};
+  const std::int64_t corners = std::int64_t(3 * count);
+  std::uint64_t lo = UINT64_MAX, hi = 0;
+#pragma omp parallel for schedule(static) reduction(min : lo) reduction(max : hi)
+  for (std::int64_t k = 0; k < corners; ++k) {
+    const std::uint64_t v = view.vertex_index(first + std::uint64_t(k) / 3, std::uint32_t(std::uint64_t(k) % 3));
+    lo = v < lo ? v : lo;
+    hi = v > hi ? v : hi;
+  }
+  if (hi >= view.vertex_count) throw std::invalid_argument("ooc: compute_scene_setup: a vertex index is out of range");
+  return {lo, hi + 1};
+}
+}  // namespace detail
+
+/// Arena bytes of the outputs for `triangles` (boxes, centroids, codes).
+template <class Device>
+std::uint64_t setup_output_bytes(std::uint64_t triangles, bool boxes = true, bool centroids = true) {
+  using Arena = DeviceArena<Device>;
+  return (boxes ? Arena::template footprint<Aabb>(triangles) : 0) +
+         (centroids ? Arena::template footprint<Vec3f>(triangles) : 0) +
+         Arena::template footprint<std::uint64_t>(triangles);
+}
+
+/// Arena bytes of the resident geometry of triangles [0, n) of `view`: its indices, the
+/// vertex range they reference (`range`), and the bounds keys.
+template <class Device>
+std::uint64_t setup_resident_geometry_bytes(const TriangleView& view, const VertexRange& range) {
+  using Arena = DeviceArena<Device>;
+  return Arena::template footprint<unsigned char>(3 * view.triangle_count * view.index_bytes) +
+         Arena::template footprint<float>(3 * (range.end - range.begin)) +
+         Arena::template footprint<std::uint32_t>(bounds_slot_count);
+}
+
+/// Arena bytes that keep `scene` resident with output buckets of `triangles`.
+template <class Device>
+std::uint64_t setup_resident_bytes(const Scene& scene, std::uint64_t triangles, bool boxes = true,
+                                   bool centroids = true) {
+  const TriangleView view = scene.view();
+  return setup_resident_geometry_bytes<Device>(view, detail::referenced_vertices(view, 0, view.triangle_count)) +
+         setup_output_bytes<Device>(triangles, boxes, centroids);
+}
+
+namespace detail {
+// The largest count in [1, n] with bytes(count) <= room (bytes grows with count; the
+// footprints round each buffer up, so it is not linear); 0 when not even 1 fits.
+template <class Bytes>
+std::uint64_t largest_fitting(std::uint64_t n, std::uint64_t room, const Bytes& bytes) {
+  if (n == 0 || bytes(1) > room) return 0;
+  std::uint64_t lo = 1, hi = n;
+  while (lo < hi) {
+    const std::uint64_t mid = lo + (hi - lo + 1) / 2;
+    if (bytes(mid) <= room)
+      lo = mid;
+    else
+      hi = mid - 1;
+  }
+  return lo;
+}
 }  // namespace detail
 
 /// Runs the setup stage over `scene` on the arena's device: pass 1 reduces the scene and
-/// centroid bounds, pass 2 writes boxes, centroids and codes to `outputs`. Bit-identical
-/// for any bucket size, arena capacity, thread count and thread order. Throws
-/// ArenaOverflow when not even a one-triangle bucket fits.
+/// centroid bounds, pass 2 writes boxes, centroids and codes to `outputs`. The geometry
+/// goes up once when it fits (`SetupGeometryMode`), else bucket by bucket. Bit-identical
+/// for any mode, bucket size, arena capacity, thread count and thread order. Throws
+/// ArenaOverflow when not even a one-triangle bucket fits (or, `resident`, when the scene
+/// does not), and leaves the arena as it found it.
 template <class Device>
 SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, const SetupOutputs& outputs,
                                 const SetupConfig& config = {}) {
@@ -182,46 +303,123 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   if (n == 0) return result;
   const bool want_boxes = config.boxes && outputs.boxes != nullptr;
   const bool want_centroids = config.centroids && outputs.centroids != nullptr;
+  const TriangleView view = scene.view();
+  const std::uint64_t index_bytes = view.index_bytes;
+  const SetupGeometryMode mode = config.geometry;
 
-  // Pick the bucket: the configured size, or the most that the largest free block holds.
+  // Resident or streamed: resident when asked, or (automatic, no bucket given) when the
+  // indices, their vertex range and outputs for enough triangles fit the largest free block.
   std::uint64_t bucket = config.bucket_triangles;
-  if (bucket == 0) {
-    // The largest bucket whose buffers fit the largest free block (binary search: the
-    // footprint rounds each buffer up, so it is not linear in the triangles).
+  VertexRange all{};
+  bool resident = false;
+  if (mode == SetupGeometryMode::resident || (mode == SetupGeometryMode::automatic && bucket == 0)) {
+    all = detail::referenced_vertices(view, 0, n);
+    const std::uint64_t geometry_bytes = setup_resident_geometry_bytes<Device>(view, all);
     const std::uint64_t room = arena.largest_free_block();
-    std::uint64_t lo = 1, hi = n;
-    while (lo < hi) {
-      const std::uint64_t mid = lo + (hi - lo + 1) / 2;
-      if (setup_bucket_bytes<Device>(mid, want_boxes, want_centroids) <= room)
-        lo = mid;
-      else
-        hi = mid - 1;
+    const std::uint64_t fitting =
+        geometry_bytes > room ? 0 : detail::largest_fitting(n, room - geometry_bytes, [&](std::uint64_t t) {
+          return setup_output_bytes<Device>(t, want_boxes, want_centroids);
+        });
+    if (mode == SetupGeometryMode::resident) {
+      const std::uint64_t least = geometry_bytes + setup_output_bytes<Device>(1, want_boxes, want_centroids);
+      if (fitting == 0)
+        throw ArenaOverflow("ooc: device arena cannot hold the resident scene for setup: needs at least " +
+                                std::to_string(least) + " bytes in one free block, the largest is " +
+                                std::to_string(room) + " (capacity " + std::to_string(arena.capacity()) + ")",
+                            least, arena.free_bytes(), arena.capacity());
+      resident = true;
+      if (bucket == 0) bucket = fitting;
+    } else if (fitting > 0 && fitting >= std::min(n, config.min_resident_bucket)) {
+      // Resident only when that moves no more than streaming corners would: a soup whose
+      // triangles own their vertices is smaller as corners when one bucket holds them all.
+      const std::uint64_t stream = detail::largest_fitting(n, room, [&](std::uint64_t t) {
+        return setup_bucket_bytes<Device>(t, want_boxes, want_centroids);
+      });
+      const std::uint64_t last = stream == 0 ? 0 : n - (n - 1) / stream * stream;
+      const std::uint64_t corners_up = 3 * sizeof(Vec3f) * (2 * n - last);
+      resident = stream == 0 || 3 * n * index_bytes + 12 * (all.end - all.begin) <= corners_up;
+      if (resident) bucket = fitting;
     }
-    bucket = lo;
+  }
+  if (!resident && bucket == 0) {
+    bucket = std::max<std::uint64_t>(
+        1, detail::largest_fitting(n, arena.largest_free_block(), [&](std::uint64_t t) {
+          return setup_bucket_bytes<Device>(t, want_boxes, want_centroids);
+        }));
   }
   bucket = std::min(bucket, n);
+  const std::uint64_t bucket_count = (n + bucket - 1) / bucket;
   result.bucket_triangles = bucket;
-  result.buckets = (n + bucket - 1) / bucket;
+  result.buckets = bucket_count;
+  result.resident = resident;
 
   Device& device = arena.device();
-  DeviceSpan<Vec3f> corners = arena.template allocate<Vec3f>(3 * bucket, "setup.corners");
-  DeviceSpan<std::uint32_t> keys = arena.template allocate<std::uint32_t>(bounds_slot_count, "setup.bounds_keys");
-  std::vector<Vec3f> staging(std::size_t(3 * bucket));
-  const TriangleView view = scene.view();
+  ArenaScope<Device> scope(arena);
+  SetupGeometry geometry{};
+  geometry.index_bytes = view.index_bytes;
+  // Streamed: one buffer of a bucket's corners holds either form of a bucket.
+  DeviceSpan<unsigned char> staging_area{};
+  std::vector<Vec3f> staging;
+  std::vector<VertexRange> ranges;  // per streamed bucket, from pass 1: its vertex range (empty: as corners)
+  if (resident) {
+    DeviceSpan<unsigned char> indices = scope.template allocate<unsigned char>(3 * n * index_bytes, "setup.indices");
+    DeviceSpan<float> positions = scope.template allocate<float>(3 * (all.end - all.begin), "setup.positions");
+    arena.upload(indices, static_cast<const unsigned char*>(scene.indices()), "setup.indices");
+    arena.upload(positions, scene.positions() + 3 * all.begin, "setup.positions");
+    geometry = SetupGeometry{nullptr, positions.data, indices.data, all.begin, view.index_bytes};
+  } else {
+    staging_area = scope.template allocate<unsigned char>(3 * bucket * sizeof(Vec3f), "setup.geometry");
+    ranges.resize(std::size_t(bucket_count));
+  }
+  DeviceSpan<std::uint32_t> keys = scope.template allocate<std::uint32_t>(bounds_slot_count, "setup.bounds_keys");
+
+  // Streamed: brings bucket `b` up, as its index slice and vertex range when those are
+  // smaller than its corners, else as corners (pass 1 decides, pass 2 repeats the choice);
+  // returns where the kernels read it.
+  auto load_bucket = [&](std::uint64_t b, bool first_pass) {
+    const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
+    const std::uint64_t corner_bytes = 3 * count * sizeof(Vec3f);
+    const std::uint64_t slice_bytes = 3 * count * index_bytes;
+    const std::uint64_t positions_at = (slice_bytes + 15) / 16 * 16;
+    VertexRange range = ranges[std::size_t(b)];
+    if (first_pass && mode != SetupGeometryMode::corners) {
+      range = detail::referenced_vertices(view, first, count);
+      if (positions_at + 12 * (range.end - range.begin) > corner_bytes) range = VertexRange{};
+      ranges[std::size_t(b)] = range;
+      result.indexed_buckets += range.end > range.begin ? 1 : 0;
+    }
+    if (range.end > range.begin) {
+      const DeviceSpan<unsigned char> slice{staging_area.data, slice_bytes};
+      const DeviceSpan<float> positions{reinterpret_cast<float*>(staging_area.data + positions_at),
+                                        3 * (range.end - range.begin)};
+      arena.upload(slice, static_cast<const unsigned char*>(scene.indices()) + first * 3 * index_bytes,
+                   "setup.indices");
+      arena.upload(positions, scene.positions() + 3 * range.begin, "setup.positions");
+      return SetupGeometry{nullptr, positions.data, slice.data, range.begin, view.index_bytes};
+    }
+    staging.resize(std::size_t(3 * bucket));
+    detail::gather_corners(view, first, count, staging.data());
+    const DeviceSpan<Vec3f> corners{reinterpret_cast<Vec3f*>(staging_area.data), 3 * count};
+    arena.upload(corners, staging.data(), "setup.corners");
+    return SetupGeometry{corners.data, nullptr, nullptr, 0, view.index_bytes};
+  };
 
   // Pass 1: scene bounds and centroid bounds.
   std::uint32_t host_keys[bounds_slot_count];
   for (std::uint32_t& k : host_keys) k = 0xFFFFFFFFu;
   arena.upload(keys, host_keys, "setup.bounds_keys");
-  for (std::uint64_t first = 0; first < n; first += bucket) {
-    const std::uint64_t count = std::min(bucket, n - first);
-    detail::gather_corners(view, first, count, staging.data());
-    arena.upload(corners, 0, staging.data(), 3 * count, "setup.corners");
-    device.launch("setup.bounds", blocks_for(count, SceneBoundsKernel::block_threads),
-                  SceneBoundsKernel{corners.data, count, keys.data});
+  if (resident) {
+    device.launch("setup.bounds", blocks_for(n, SceneBoundsKernel::block_threads),
+                  SceneBoundsKernel{geometry, n, keys.data});
+  } else {
+    for (std::uint64_t b = 0; b < bucket_count; ++b) {
+      const std::uint64_t count = std::min(bucket, n - b * bucket);
+      geometry = load_bucket(b, true);
+      device.launch("setup.bounds", blocks_for(count, SceneBoundsKernel::block_threads),
+                    SceneBoundsKernel{geometry, count, keys.data});
+    }
   }
   arena.download(host_keys, keys, "setup.bounds_keys");
-  arena.free(keys);
   for (int a = 0; a < 3; ++a) {
     float* lo[2] = {&result.bounds.lo.x, &result.centroid_bounds.lo.x};
     float* hi[2] = {&result.bounds.hi.x, &result.centroid_bounds.hi.x};
@@ -231,28 +429,26 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
     hi[1][a] = -float_from_order_key(host_keys[centroid_neg_hi + a]);
   }
 
-  // Pass 2: boxes, centroids and codes, bucket by bucket.
+  // Pass 2: boxes, centroids and codes, bucket by bucket. Streamed, it starts with pass 1's
+  // last bucket, still on the device, then goes from the first; each triangle's results
+  // depend on it alone, so the order changes nothing but the traffic.
   const MortonQuantizer quantizer = MortonQuantizer::of(result.centroid_bounds);
   DeviceSpan<Aabb> boxes{};
   DeviceSpan<Vec3f> centroids{};
-  if (want_boxes) boxes = arena.template allocate<Aabb>(bucket, "setup.boxes");
-  if (want_centroids) centroids = arena.template allocate<Vec3f>(bucket, "setup.centroids");
-  DeviceSpan<std::uint64_t> codes = arena.template allocate<std::uint64_t>(bucket, "setup.codes");
-  for (std::uint64_t first = 0; first < n; first += bucket) {
-    const std::uint64_t count = std::min(bucket, n - first);
-    detail::gather_corners(view, first, count, staging.data());
-    arena.upload(corners, 0, staging.data(), 3 * count, "setup.corners");
+  if (want_boxes) boxes = scope.template allocate<Aabb>(bucket, "setup.boxes");
+  if (want_centroids) centroids = scope.template allocate<Vec3f>(bucket, "setup.centroids");
+  DeviceSpan<std::uint64_t> codes = scope.template allocate<std::uint64_t>(bucket, "setup.codes");
+  for (std::uint64_t step = 0; step < bucket_count; ++step) {
+    const std::uint64_t b = resident ? step : (step == 0 ? bucket_count - 1 : step - 1);
+    const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
+    const SetupGeometry g = resident ? geometry.from(first) : (step == 0 ? geometry : load_bucket(b, false));
     device.launch("setup.triangles", blocks_for(count, TriangleSetupKernel::block_threads),
-                  TriangleSetupKernel{corners.data, count, quantizer, want_boxes ? boxes.data : nullptr,
+                  TriangleSetupKernel{g, count, quantizer, want_boxes ? boxes.data : nullptr,
                                       want_centroids ? centroids.data : nullptr, codes.data});
     if (want_boxes) arena.download(outputs.boxes + first, boxes, 0, count, "setup.boxes");
     if (want_centroids) arena.download(outputs.centroids + first, centroids, 0, count, "setup.centroids");
     arena.download(outputs.codes + first, codes, 0, count, "setup.codes");
   }
-  arena.free(codes);
-  if (want_centroids) arena.free(centroids);
-  if (want_boxes) arena.free(boxes);
-  arena.free(corners);
   return result;
 }
 
