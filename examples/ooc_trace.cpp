@@ -150,7 +150,7 @@ int main(int argc, char** argv) {
     setup = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{nullptr, nullptr, codes.data()}, setup_config);
     s.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     s.traffic = arena.traffic().total() - before;
-    s.rounds = 2 * setup.buckets;
+    s.rounds = setup.resident ? 1 + setup.buckets : 2 * setup.buckets;  // resident: one bounds pass, then output buckets
     stages.push_back(s);
 
     // Sort: the codes with their triangle indices, out-of-core (§5.1).
