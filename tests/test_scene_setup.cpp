@@ -28,7 +28,8 @@ struct Setup {
 };
 
 template <class Device>
-Setup run_setup(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket) {
+Setup run_setup_mode(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket,
+                     ooc::SetupGeometryMode mode) {
   ooc::DeviceArena<Device> arena(device, arena_bytes);
   Setup s;
   s.boxes.resize(scene.triangle_count());
@@ -36,12 +37,19 @@ Setup run_setup(Device& device, const ooc::Scene& scene, std::uint64_t arena_byt
   s.codes.resize(scene.triangle_count());
   ooc::SetupConfig config;
   config.bucket_triangles = bucket;
+  config.geometry = mode;
   s.result = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{s.boxes.data(), s.centroids.data(), s.codes.data()},
                                       config);
   s.traffic = arena.traffic().total();
   CHECK(arena.used() == 0);
   CHECK(arena.peak() <= arena_bytes);
   return s;
+}
+
+/// The setup stage in its default (automatic) geometry mode.
+template <class Device>
+Setup run_setup(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket) {
+  return run_setup_mode(device, scene, arena_bytes, bucket, ooc::SetupGeometryMode::automatic);
 }
 
 bool same_bits(const void* a, const void* b, std::size_t n) { return std::memcmp(a, b, n) == 0; }
@@ -221,25 +229,6 @@ ooc::Scene grid_scene(std::uint64_t w, std::uint64_t h, std::uint64_t pad, bool 
     for (std::uint32_t c = 0; c < 3; ++c) s.set_index(ooc::SceneArray::indices, 3 * k + c, corners[3 * t + c]);
   }
   s.set_bounds(s.compute_bounds());
-  return s;
-}
-
-template <class Device>
-Setup run_setup_mode(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket,
-                     ooc::SetupGeometryMode mode) {
-  ooc::DeviceArena<Device> arena(device, arena_bytes);
-  Setup s;
-  s.boxes.resize(scene.triangle_count());
-  s.centroids.resize(scene.triangle_count());
-  s.codes.resize(scene.triangle_count());
-  ooc::SetupConfig config;
-  config.bucket_triangles = bucket;
-  config.geometry = mode;
-  s.result = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{s.boxes.data(), s.centroids.data(), s.codes.data()},
-                                      config);
-  s.traffic = arena.traffic().total();
-  CHECK(arena.used() == 0);
-  CHECK(arena.peak() <= arena_bytes);
   return s;
 }
 
