@@ -6,6 +6,8 @@
 #pragma once
 
 #include "ooc/bvh/block_descriptor.hpp"
+#include "ooc/bvh/hlbvh.hpp"
+#include "ooc/bvh/hlbvh_reference.hpp"
 #include "ooc/bvh/reference_builder.hpp"
 #include "ooc/bvh/root_treelet.hpp"
 #include "ooc/bvh/sah.hpp"
