@@ -6,10 +6,15 @@
 #pragma once
 
 #include "ooc/bvh/block_descriptor.hpp"
+#include "ooc/bvh/geometry_split.hpp"
 #include "ooc/bvh/hlbvh.hpp"
+#include "ooc/bvh/hlbvh_builder.hpp"
 #include "ooc/bvh/hlbvh_reference.hpp"
+#include "ooc/bvh/mid_levels.hpp"
 #include "ooc/bvh/reference_builder.hpp"
 #include "ooc/bvh/root_treelet.hpp"
 #include "ooc/bvh/sah.hpp"
+#include "ooc/bvh/top_refit.hpp"
 #include "ooc/bvh/tree.hpp"
+#include "ooc/bvh/treelet_emission.hpp"
 #include "ooc/bvh/validate.hpp"

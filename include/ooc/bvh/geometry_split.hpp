@@ -1,0 +1,428 @@
+/// \file
+/// Stage 3a of the out-of-core HLBVH emission (§5.2.3 "Splitting Nodes' Geometry",
+/// Figures 7–8): for a round of large roots, each root's triangles are gathered from the
+/// global scene arrays through paging and relocated into a compact local index–vertex
+/// buffer, each vertex once per root.
+///
+/// One round, for R roots of M triangles in all (device arrays from the caller's scope):
+/// - NodeLength (the roots' counts) goes up; its exclusive scan gives each root's first
+///   slot; head flags mark those slots, and NSF holds 1 everywhere but the root's first
+///   sorted position at its head; the segmented inclusive scan of NSF is TIP, each slot's
+///   sorted position.
+/// - STI = the sorted triangle indices at TIP, through paging; VI = their three vertex
+///   indices from the scene's index buffer, through paging.
+/// - Keys (root << 32 | vertex) with the corner slot as value are radix-sorted; head flags
+///   VH mark each key unlike its predecessor, and their exclusive scan SVH numbers the
+///   round's distinct (root, vertex) pairs. A root's first key is a head, so the SVH there
+///   is the root's vertex base, and a corner's local index is its pair number minus it.
+/// - The distinct vertices come from the scene's vertex buffer through paging.
+/// The result stays in the arena for stage 3b (hlbvh_builder.hpp), which writes it back
+/// with the treelets. Kernel-side work is identical on every device, so the local buffers
+/// are too: vertices come out by ascending scene id within each root.
+#pragma once
+
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "ooc/config.hpp"
+#include "ooc/device/device_radix_sort.hpp"
+#include "ooc/device/device_scan.hpp"
+#include "ooc/device/device_segmented_scan.hpp"
+#include "ooc/device/kernel.hpp"
+#include "ooc/device/operators.hpp"
+#include "ooc/memory/arena.hpp"
+#include "ooc/memory/fill_kernels.hpp"
+#include "ooc/memory/paged_array.hpp"
+#include "ooc/memory/round_driver.hpp"
+#include "ooc/scene/aabb.hpp"
+
+namespace ooc {
+
+/// Three vertex indices of a triangle, the page element of the paged index buffer (so a
+/// triangle never straddles two pages).
+struct TriangleIndices {
+  std::uint32_t v[3];  ///< Scene vertex ids.
+};
+static_assert(sizeof(TriangleIndices) == 12, "a triangle's indices are 12 bytes");
+
+/// The device arrays of one round's local geometry (owned by the caller's ArenaScope).
+struct RoundGeometry {
+  std::uint64_t roots = 0;                     ///< R.
+  std::uint64_t triangles = 0;                 ///< M.
+  std::uint64_t vertices = 0;                  ///< Distinct (root, vertex) pairs.
+  DeviceSpan<std::uint32_t> first_slot{};      ///< R + 1: scan of NodeLength (root r's first triangle slot).
+  DeviceSpan<std::uint32_t> vertex_base{};     ///< R + 1: root r's first local vertex.
+  DeviceSpan<std::uint32_t> local_indices{};   ///< 3M: per corner, its vertex within its root.
+  DeviceSpan<Vec3f> local_vertices{};          ///< Up to 3M: the vertices, root by root.
+  std::vector<std::uint32_t> host_vertex_base;  ///< The same as `vertex_base`, on the host.
+};
+
+/// What stage 3a moved and ran.
+struct GeometrySplitStats {
+  std::uint64_t paging_runs = 0;     ///< Round-driver runs (three a round).
+  std::uint64_t paging_rounds = 0;   ///< Their launches.
+  std::uint64_t pages_uploaded = 0;  ///< Pages of order, indices and vertices.
+};
+
+namespace detail {
+
+/// Heads and NSF for root r: a head at its first slot, holding the root's first sorted position.
+struct MarkRootHeadsKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint32_t* first_slot;      ///< Scan of NodeLength.
+  const std::uint32_t* root_first;      ///< Each root's first sorted position.
+  std::uint32_t* heads;                 ///< M flags, zero-filled.
+  std::uint32_t* nsf;                   ///< M values, one-filled.
+  std::uint64_t roots;                  ///< R.
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t r = block.global_thread(t);
+      if (r >= roots) return;
+      heads[first_slot[r]] = 1;
+      nsf[first_slot[r]] = root_first[r];
+    });
+  }
+};
+
+/// STI[k] = order[TIP[k]], through paging.
+struct LoadSortedTrianglesKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint32_t* tip;
+  PagedView<std::uint32_t> order;
+  std::uint32_t* sti;
+  std::uint32_t* status;
+  std::uint64_t slots;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t k = block.global_thread(t);
+      if (k >= slots || status[k] == 0) return;
+      std::uint32_t tri;
+      if (!order.read(block, tip[k], std::uint32_t(k), tri)) return;
+      sti[k] = tri;
+      status[k] = 0;
+    });
+  }
+};
+
+/// VI[k] = the three vertex indices of triangle STI[k], through paging.
+struct LoadVertexIndicesKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint32_t* sti;
+  PagedView<TriangleIndices> indices;
+  TriangleIndices* vi;
+  std::uint32_t* status;
+  std::uint64_t slots;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t k = block.global_thread(t);
+      if (k >= slots || status[k] == 0) return;
+      TriangleIndices tri;
+      if (!indices.read(block, sti[k], std::uint32_t(k), tri)) return;
+      vi[k] = tri;
+      status[k] = 0;
+    });
+  }
+};
+
+/// The root of slot k: the last r with first_slot[r] <= k (binary search; R is small).
+OOC_HD inline std::uint32_t root_of_slot(const std::uint32_t* first_slot, std::uint64_t roots, std::uint64_t k) {
+  std::uint64_t lo = 0, hi = roots - 1;
+  while (lo < hi) {
+    const std::uint64_t mid = (lo + hi + 1) / 2;
+    if (first_slot[mid] <= k)
+      lo = mid;
+    else
+      hi = mid - 1;
+  }
+  return std::uint32_t(lo);
+}
+
+/// Keys (root << 32 | vertex) and values (corner slot 3k + c).
+struct VertexKeysKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint32_t* first_slot;
+  const TriangleIndices* vi;
+  std::uint64_t* keys;
+  std::uint32_t* values;
+  std::uint64_t roots;
+  std::uint64_t slots;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t k = block.global_thread(t);
+      if (k >= slots) return;
+      const std::uint64_t root = root_of_slot(first_slot, roots, k);
+      for (std::uint32_t c = 0; c < 3; ++c) {
+        keys[3 * k + c] = (root << 32) | vi[k].v[c];
+        values[3 * k + c] = std::uint32_t(3 * k + c);
+      }
+    });
+  }
+};
+
+/// VH: 1 where a sorted key differs from its predecessor.
+struct VertexHeadsKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint64_t* keys;
+  std::uint32_t* vh;
+  std::uint64_t n;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t j = block.global_thread(t);
+      if (j < n) vh[j] = (j == 0 || keys[j] != keys[j - 1]) ? 1u : 0u;
+    });
+  }
+};
+
+/// Each root's vertex base: the SVH of its first key (a head); the last entry is the total.
+struct VertexBaseKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint32_t* first_slot;
+  const std::uint32_t* svh;
+  std::uint32_t* vertex_base;
+  std::uint64_t roots;
+  std::uint32_t total;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t r = block.global_thread(t);
+      if (r < roots) vertex_base[r] = svh[3 * std::uint64_t(first_slot[r])];
+      if (r == roots) vertex_base[r] = total;
+    });
+  }
+};
+
+/// Local index of each corner: its pair number minus its root's vertex base.
+struct LocalIndicesKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint64_t* keys;
+  const std::uint32_t* values;
+  const std::uint32_t* vh;
+  const std::uint32_t* svh;
+  const std::uint32_t* vertex_base;
+  std::uint32_t* local_indices;
+  std::uint64_t n;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t j = block.global_thread(t);
+      if (j >= n) return;
+      const std::uint32_t pair = svh[j] + vh[j] - 1;
+      local_indices[values[j]] = pair - vertex_base[keys[j] >> 32];
+    });
+  }
+};
+
+/// The distinct vertices, through paging: head j loads its vertex into slot SVH[j].
+struct LoadLocalVerticesKernel {
+  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
+  const std::uint64_t* keys;
+  const std::uint32_t* vh;
+  const std::uint32_t* svh;
+  PagedView<Vec3f> positions;
+  Vec3f* local_vertices;
+  std::uint32_t* status;
+  std::uint64_t n;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t j = block.global_thread(t);
+      if (j >= n || status[j] == 0) return;
+      if (vh[j] == 0) {
+        status[j] = 0;
+        return;
+      }
+      Vec3f p;
+      if (!positions.read(block, keys[j] & 0xFFFFFFFFull, std::uint32_t(j), p)) return;
+      local_vertices[svh[j]] = p;
+      status[j] = 0;
+    });
+  }
+};
+
+/// Bits of the key's root part for R roots.
+inline int root_key_bits(std::uint64_t roots) {
+  int bits = 0;
+  while (bits < 32 && (std::uint64_t(1) << bits) < roots) ++bits;
+  return bits;
+}
+
+}  // namespace detail
+
+/// The scene's arrays stage 3a pages from (host memory; the scene keeps them).
+struct GeometrySources {
+  const std::uint32_t* order = nullptr;          ///< Scene triangle at each sorted position (N).
+  std::uint64_t triangles = 0;                   ///< N.
+  const TriangleIndices* indices = nullptr;      ///< The scene's index buffer (32-bit indices).
+  const Vec3f* positions = nullptr;              ///< The scene's vertex buffer.
+  std::uint64_t vertices = 0;                    ///< Vertices.
+};
+
+/// Page slots of a paged array of `size` elements of `element_bytes` in `pool_bytes`: at
+/// least one, at most its pages.
+inline std::uint64_t geometry_pool_slots(std::uint64_t pool_bytes, std::uint64_t size, std::uint64_t element_bytes,
+                                         std::uint32_t page_elements) {
+  const std::uint64_t pages = (size + page_elements - 1) / page_elements;
+  std::uint64_t slots = pool_bytes / (std::uint64_t(page_elements) * element_bytes);
+  slots = slots < 1 ? 1 : slots;
+  return slots < pages ? slots : (pages > 0 ? pages : 1);
+}
+
+/// Arena bytes the largest of stage 3a's three paged arrays takes with `pool_bytes` of
+/// page slots (they run one at a time).
+template <class Device>
+std::uint64_t geometry_pool_bytes(const GeometrySources& src, std::uint64_t pool_bytes, std::uint32_t page_elements) {
+  auto one = [&](auto element, std::uint64_t size) {
+    using T = decltype(element);
+    return PagedArray<T, Device>::arena_bytes(size, page_elements,
+                                              geometry_pool_slots(pool_bytes, size, sizeof(T), page_elements));
+  };
+  return std::max({one(std::uint32_t{}, src.triangles), one(TriangleIndices{}, src.triangles),
+                   one(Vec3f{}, src.vertices)});
+}
+
+/// Arena bytes one stage 3a round of M triangles over R roots takes (beside the pools).
+template <class Device>
+std::uint64_t geometry_round_bytes(std::uint64_t m, std::uint64_t r) {
+  using Arena = DeviceArena<Device>;
+  const std::uint64_t corners = 3 * m;
+  const std::uint64_t scan_temp =
+      std::max<std::uint64_t>({device_scan_temp_bytes<std::uint32_t>(corners), device_scan_temp_bytes<std::uint32_t>(r),
+                               device_segmented_scan_temp_bytes<std::uint32_t>(m),
+                               device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(corners)});
+  return 3 * Arena::template footprint<std::uint32_t>(r + 1) +  // counts/first slot, root first, vertex base
+         3 * Arena::template footprint<std::uint32_t>(m) +      // heads, NSF/TIP, STI
+         Arena::template footprint<TriangleIndices>(m) +         // VI
+         Arena::template footprint<std::uint64_t>(corners) + 3 * Arena::template footprint<std::uint32_t>(corners) +
+         Arena::template footprint<std::uint32_t>(corners) +  // local indices
+         Arena::template footprint<Vec3f>(corners) +          // local vertices (at most one a corner)
+         Arena::template footprint<unsigned char>(scan_temp) + RoundDriver<Device>::arena_bytes(corners);
+}
+
+/// Stage 3a for one round: the roots `root_first[r]`, `root_count[r]` (host, sorted
+/// positions, r < R, together M triangles) get their local geometry in `scope`. The three
+/// paged arrays (order, indices, positions) run one after the other, each with the page
+/// slots `pool_bytes` hold (at least one; `geometry_pool_bytes` is what that takes with
+/// the tables). Throws ArenaOverflow when the round does not fit.
+template <class Device>
+RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device>& scope, const GeometrySources& src,
+                                   const std::vector<std::uint32_t>& root_first,
+                                   const std::vector<std::uint32_t>& root_count, std::uint64_t pool_bytes,
+                                   std::uint32_t page_elements, const PagingConfig& paging,
+                                   GeometrySplitStats& stats) {
+  RoundGeometry g;
+  const std::uint64_t r = root_first.size();
+  std::uint64_t m = 0;
+  for (std::uint32_t c : root_count) m += c;
+  g.roots = r;
+  g.triangles = m;
+  if (r == 0) return g;
+  Device& device = arena.device();
+  auto counted = arena.counted_device("stage3a.scan");
+  const std::uint64_t corners = 3 * m;
+
+  // NodeLength and its scan; heads and NSF; TIP by the segmented scan.
+  g.first_slot = scope.template allocate<std::uint32_t>(r + 1, "stage3a.first_slot");
+  auto first_dev = scope.template allocate<std::uint32_t>(r, "stage3a.root_first");
+  g.vertex_base = scope.template allocate<std::uint32_t>(r + 1, "stage3a.vertex_base");
+  auto heads = scope.template allocate<std::uint32_t>(m, "stage3a.heads");
+  auto tip = scope.template allocate<std::uint32_t>(m, "stage3a.tip");
+  auto sti = scope.template allocate<std::uint32_t>(m, "stage3a.sti");
+  auto vi = scope.template allocate<TriangleIndices>(m, "stage3a.vi");
+  auto keys = scope.template allocate<std::uint64_t>(corners, "stage3a.keys");
+  auto values = scope.template allocate<std::uint32_t>(corners, "stage3a.values");
+  auto vh = scope.template allocate<std::uint32_t>(corners, "stage3a.vh");
+  auto svh = scope.template allocate<std::uint32_t>(corners, "stage3a.svh");
+  g.local_indices = scope.template allocate<std::uint32_t>(corners, "stage3a.local_indices");
+  g.local_vertices = scope.template allocate<Vec3f>(corners, "stage3a.local_vertices");
+  const std::uint64_t temp_bytes =
+      std::max<std::uint64_t>({device_scan_temp_bytes<std::uint32_t>(corners), device_scan_temp_bytes<std::uint32_t>(r),
+                               device_segmented_scan_temp_bytes<std::uint32_t>(m),
+                               device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(corners)});
+  auto temp = scope.template allocate<unsigned char>(temp_bytes, "stage3a.temp");
+
+  arena.upload(first_dev, 0, root_first.data(), r, "stage3a.root_first");
+  arena.upload(g.vertex_base, 0, root_count.data(), r, "stage3a.node_length");  // NodeLength, scanned below
+  const std::uint32_t total = device_exclusive_sum(counted, g.vertex_base.data, g.first_slot.data, r, temp.data, temp_bytes);
+  if (total != m) throw std::logic_error("ooc: stage 3a: the roots' lengths do not add up");
+  arena.upload(g.first_slot, r, &total, 1, "stage3a.first_slot");  // the end of the last root
+  device.launch("stage3a.fill", blocks_for(m, FillKernel<std::uint32_t>::block_threads),
+                FillKernel<std::uint32_t>{heads.data, m, 0u});
+  device.launch("stage3a.fill", blocks_for(m, FillKernel<std::uint32_t>::block_threads),
+                FillKernel<std::uint32_t>{tip.data, m, 1u});
+  device.launch("stage3a.heads", blocks_for(r, detail::MarkRootHeadsKernel::block_threads),
+                detail::MarkRootHeadsKernel{g.first_slot.data, first_dev.data, heads.data, tip.data, r});
+  device_segmented_inclusive_scan(counted, tip.data, heads.data, tip.data, m, Plus{}, std::uint32_t(0), temp.data,
+                                  temp_bytes);
+
+  // STI and VI through paging (the pools are freed before the sort needs its temp).
+  RoundDriver<Device> driver(arena, paging);
+  auto slots_of = [&](std::uint64_t, std::uint64_t size, std::uint64_t element_bytes) {
+    return geometry_pool_slots(pool_bytes, size, element_bytes, page_elements);
+  };
+  auto account = [&](const PagingStats& run) {
+    ++stats.paging_runs;
+    stats.paging_rounds += run.rounds;
+    stats.pages_uploaded += run.pages_uploaded;
+  };
+  {
+    PagedArray<std::uint32_t, Device> order(arena, const_cast<std::uint32_t*>(src.order), src.triangles,
+                                            slots_of(0, src.triangles, 4), page_elements, "order");
+    account(driver.run(
+        "stage3a.sti", m,
+        [&](const PagingRound& round) {
+          device.launch(round.label, blocks_for(m, detail::LoadSortedTrianglesKernel::block_threads),
+                        detail::LoadSortedTrianglesKernel{tip.data, order.view(), sti.data, round.status.data, m});
+        },
+        order));
+  }
+  {
+    PagedArray<TriangleIndices, Device> indices(arena, const_cast<TriangleIndices*>(src.indices), src.triangles,
+                                                slots_of(0, src.triangles, 12), page_elements, "indices");
+    account(driver.run(
+        "stage3a.vi", m,
+        [&](const PagingRound& round) {
+          device.launch(round.label, blocks_for(m, detail::LoadVertexIndicesKernel::block_threads),
+                        detail::LoadVertexIndicesKernel{sti.data, indices.view(), vi.data, round.status.data, m});
+        },
+        indices));
+  }
+
+  // Per-root vertex deduplication: sort (root, vertex) keys, VH, SVH.
+  device.launch("stage3a.keys", blocks_for(m, detail::VertexKeysKernel::block_threads),
+                detail::VertexKeysKernel{g.first_slot.data, vi.data, keys.data, values.data, r, m});
+  device_radix_sort_pairs(counted, keys.data, values.data, corners, temp.data, temp_bytes, 0,
+                          32 + detail::root_key_bits(r));
+  device.launch("stage3a.vh", blocks_for(corners, detail::VertexHeadsKernel::block_threads),
+                detail::VertexHeadsKernel{keys.data, vh.data, corners});
+  const std::uint32_t distinct = device_exclusive_sum(counted, vh.data, svh.data, corners, temp.data, temp_bytes);
+  g.vertices = distinct;
+  device.launch("stage3a.vertex_base", blocks_for(r + 1, detail::VertexBaseKernel::block_threads),
+                detail::VertexBaseKernel{g.first_slot.data, svh.data, g.vertex_base.data, r, distinct});
+  device.launch("stage3a.local_indices", blocks_for(corners, detail::LocalIndicesKernel::block_threads),
+                detail::LocalIndicesKernel{keys.data, values.data, vh.data, svh.data, g.vertex_base.data,
+                                           g.local_indices.data, corners});
+  {
+    PagedArray<Vec3f, Device> positions(arena, const_cast<Vec3f*>(src.positions), src.vertices,
+                                        slots_of(0, src.vertices, 12), page_elements, "positions");
+    account(driver.run(
+        "stage3a.vertices", corners,
+        [&](const PagingRound& round) {
+          device.launch(round.label, blocks_for(corners, detail::LoadLocalVerticesKernel::block_threads),
+                        detail::LoadLocalVerticesKernel{keys.data, vh.data, svh.data, positions.view(),
+                                                        g.local_vertices.data, round.status.data, corners});
+        },
+        positions));
+  }
+  g.host_vertex_base.resize(r + 1);
+  arena.download(g.host_vertex_base.data(), g.vertex_base, "stage3a.vertex_base");
+  return g;
+}
+
+}  // namespace ooc

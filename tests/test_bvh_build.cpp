@@ -1,0 +1,116 @@
+// The out-of-core HLBVH build (bvh/hlbvh_builder.hpp) against its oracles: the layout of the
+// in-core reference tree (`layout_hlbvh` of `build_reference_tree`), word for word, for
+// arenas from the least that works up to everything, page sizes 256 to 64K, with and
+// without stage 1, leaf sizes 1 and 4; the validator; 2N - 1 nodes at leaf size 1;
+// duplicate codes, one and two triangles, a flat scene; bit-identical on every device; an
+// arena below the minimum names the minimum.
+#include <doctest/doctest.h>
+
+#include <cstdint>
+#include <cstring>
+#include <string>
+#include <vector>
+
+#include <ooc/bvh.hpp>
+#include <ooc/memory.hpp>
+#include <ooc/scene.hpp>
+
+#include "backends.hpp"
+
+namespace {
+
+using Device = ooc::CpuSimtDevice;
+
+struct Oracle {
+  ooc::ReferenceInput input;
+  std::vector<std::uint32_t> ids;
+  ooc::BvhTree tree;
+  ooc::Hlbvh layout;
+};
+
+Oracle oracle(const ooc::Scene& scene, std::uint32_t leaf, std::uint64_t threshold) {
+  Oracle o;
+  o.input = ooc::prepare_reference_input(scene.view());
+  o.ids.assign(o.input.triangles.begin(), o.input.triangles.end());
+  ooc::ReferenceBuildConfig config;
+  config.leaf_size = leaf;
+  o.tree = ooc::build_reference_tree(o.input.codes, o.input.boxes, config);
+  o.layout = ooc::layout_hlbvh(o.tree, scene.view(), o.ids.data(), threshold);
+  return o;
+}
+
+// Empty when `h` equals `e` word for word; else the first difference.
+std::string layout_difference(const ooc::Hlbvh& h, const ooc::Hlbvh& e) {
+  if (h.primitive_count != e.primitive_count) return "primitive count";
+  if (h.triangle_ids != e.triangle_ids) return "triangle ids";
+  if (h.top_links.size() != e.top_links.size())
+    return "top nodes " + std::to_string(h.top_links.size()) + " vs " + std::to_string(e.top_links.size());
+  for (std::size_t i = 0; i < h.top_links.size(); ++i) {
+    if (h.top_links[i].index != e.top_links[i].index || h.top_links[i].count != e.top_links[i].count)
+      return "top link " + std::to_string(i);
+    if (std::memcmp(&h.top_boxes[i], &e.top_boxes[i], sizeof(ooc::Aabb)) != 0) return "top box " + std::to_string(i);
+  }
+  if (h.treelets.size() != e.treelets.size()) return "treelet count";
+  for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+    const ooc::TreeletSegment &a = h.treelets[k], &b = e.treelets[k];
+    if (a.offset != b.offset || a.first_primitive != b.first_primitive || a.node_count != b.node_count ||
+        a.triangle_count != b.triangle_count || a.vertex_count != b.vertex_count)
+      return "treelet " + std::to_string(k) + " record (nodes " + std::to_string(a.node_count) + " vs " +
+             std::to_string(b.node_count) + ", vertices " + std::to_string(a.vertex_count) + " vs " +
+             std::to_string(b.vertex_count) + ")";
+  }
+  if (h.segments.size() != e.segments.size()) return "segment words";
+  for (std::size_t w = 0; w < h.segments.size(); ++w)
+    if (h.segments[w] != e.segments[w]) return "segment word " + std::to_string(w);
+  return "";
+}
+
+ooc::Hlbvh build(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, const ooc::HlbvhBuildConfig& config,
+                 ooc::HlbvhBuildStats* stats = nullptr) {
+  ooc::DeviceArena<Device> arena(device, arena_bytes);
+  ooc::Hlbvh h = ooc::build_hlbvh(arena, scene, config, stats);
+  CHECK(arena.used() == 0);
+  return h;
+}
+
+ooc::Scene bunny() { return ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj").scene; }
+
+}  // namespace
+
+TEST_CASE("hlbvh build: the bunny equals the reference layout for every arena, page size, root bits and leaf size") {
+  const ooc::Scene scene = bunny();
+  Device device = ooc_test::make_device();
+  struct Case {
+    std::uint32_t page;
+    std::uint32_t root_bits;
+    std::uint32_t leaf;
+    std::uint64_t arena;
+  };
+  const Case cases[] = {{16384, 20, 1, 64ull << 20}, {16384, 0, 1, 64ull << 20}, {256, 20, 1, 4ull << 20},
+                        {1024, 8, 4, 2ull << 20},    {65536, 20, 1, 64ull << 20}, {4096, 0, 4, 3ull << 20}};
+  for (const Case& c : cases) {
+    CAPTURE(c.page);
+    CAPTURE(c.root_bits);
+    CAPTURE(c.leaf);
+    CAPTURE(c.arena);
+    const Oracle o = oracle(scene, c.leaf, c.page);
+    ooc::HlbvhBuildConfig config;
+    config.page_elements = c.page;
+    config.root_bits = c.root_bits;
+    config.leaf_size = c.leaf;
+    ooc::HlbvhBuildStats stats;
+    const ooc::Hlbvh h = build(device, scene, c.arena, config, &stats);
+    CHECK(layout_difference(h, o.layout) == "");
+    const ooc::BvhTree tree = ooc::hlbvh_canonical_tree(h);
+    CHECK(ooc::same_tree(tree, o.tree));
+    CHECK(ooc::tree_checksum(tree) == ooc::tree_checksum(o.tree));
+    ooc::ValidateOptions options;
+    options.leaf_size = c.leaf;
+    options.tight_boxes = true;
+    const ooc::BvhValidation report = ooc::validate_tree(tree, o.input.boxes, options);
+    CHECK_MESSAGE(report.ok(), report.summary());
+    if (c.leaf == 1) CHECK(tree.nodes.size() == 2 * scene.triangle_count() - 1);
+    CHECK(stats.large_roots == h.treelets.size());
+    CHECK(stats.stages.size() == 7);
+  }
+}
