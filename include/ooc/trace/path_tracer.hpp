@@ -10,10 +10,11 @@
 /// One frame, for each wavefront of at most `wavefront_paths` pixels:
 ///   1. a generate kernel makes one jittered camera ray per pixel;
 ///   2. the tracer finds the closest hits of the wavefront's rays;
-///   3. a shade kernel adds the sky to paths that escaped, and at each surface hit picks a
-///      light (next-event estimation) and a cosine-distributed continuation, with Russian
-///      roulette; surviving paths and shadow rays are compacted (block scans plus one
-///      host scan of block totals: stable, so deterministic);
+///   3. a shade kernel adds the sky to paths that escaped, and at each surface hit makes
+///      a shadow ray to each light that would light it (next-event estimation) and a
+///      cosine-distributed continuation, with Russian roulette; surviving paths and
+///      shadow rays are compacted (block scans plus one host scan of block totals:
+///      stable, so deterministic);
 ///   4. the tracer traces the shadow rays; a kernel adds the light of unoccluded ones;
 ///   5. back to 2 with the surviving paths, until none is left;
 ///   6. an accumulate kernel adds every pixel's sample to the double-precision sum.
@@ -55,16 +56,16 @@ namespace ooc {
 /// tests use.
 struct SkyConfig {
   Vec3f up{0.0f, 1.0f, 0.0f};            ///< Zenith direction (any length but zero); +y, as OBJ files are up.
-  Vec3f zenith{0.30f, 0.50f, 0.90f};     ///< Radiance straight up (linear RGB).
-  Vec3f horizon{0.85f, 0.88f, 0.95f};    ///< Radiance at the horizon.
-  Vec3f ground{0.30f, 0.28f, 0.25f};     ///< Radiance of every direction below the horizon.
+  Vec3f zenith{0.25f, 0.42f, 0.75f};     ///< Radiance straight up (linear RGB).
+  Vec3f horizon{0.62f, 0.66f, 0.74f};    ///< Radiance at the horizon.
+  Vec3f ground{0.24f, 0.22f, 0.20f};     ///< Radiance of every direction below the horizon.
 };
 
 /// The sun: a directional light reached only by shadow rays (next-event estimation), not
 /// visible to camera or bounce rays (a delta light cannot be hit).
 struct SunConfig {
   Vec3f direction{0.45f, 0.80f, 0.40f};  ///< Towards the sun (any length but zero).
-  Vec3f irradiance{2.8f, 2.65f, 2.4f};   ///< Irradiance on a surface facing the sun; zero turns the sun off.
+  Vec3f irradiance{1.6f, 1.45f, 1.2f};   ///< Irradiance on a surface facing the sun; zero turns the sun off.
 };
 
 /// A point light at the eye, so that a camera inside a closed scene (the paper's scenes are
@@ -73,7 +74,7 @@ struct SunConfig {
 /// so the default suits any scene scale; irradiance falls with the squared distance,
 /// clamped at `radius` (a fraction of the target distance) so that it stays finite.
 struct CameraLightConfig {
-  float irradiance = 1.0f;   ///< Irradiance at the target distance, facing the light; 0 turns it off.
+  float irradiance = 0.5f;   ///< Irradiance at the target distance, facing the light; 0 turns it off.
   float radius = 1e-3f;      ///< Distance (fraction of the target distance) within which the falloff stops.
 };
 
@@ -100,7 +101,7 @@ struct FrameStats {
   std::uint64_t paths = 0;             ///< Paths started (= pixels).
   std::uint64_t primary_rays = 0;      ///< Camera rays traced.
   std::uint64_t bounce_rays = 0;       ///< Continuation rays traced.
-  std::uint64_t shadow_rays = 0;       ///< Shadow rays traced (one per lit surface hit at most).
+  std::uint64_t shadow_rays = 0;       ///< Shadow rays traced (at most one per light and surface hit).
   std::uint64_t nonfinite_samples = 0; ///< Samples dropped as NaN or infinite (the guards keep this 0).
   double trace_seconds = 0.0;          ///< Time inside the tracer.
   double seconds = 0.0;                ///< Time of the whole frame.
@@ -167,6 +168,7 @@ struct ShadeParams {
   Vec3f sky_up;            // unit
   Vec3f sun_direction;     // unit
   Vec3f sun_irradiance;
+  std::uint32_t sun_on;            // irradiance not zero
   Vec3f camera_light_position;
   float camera_light_intensity;    // irradiance * distance^2
   float camera_light_min_d2;       // squared clamp radius
@@ -205,9 +207,9 @@ struct GenerateKernel {
 };
 
 /// Step 3: shades the hits of the `n` queued paths at scattering event `depth`, writes
-/// each survivor's continuation ray and each shadow ray to scratch arrays with its rank in
-/// the block, and the block's counts to `block_counts` (survivors at 2b, shadow rays at
-/// 2b + 1).
+/// each survivor's continuation ray (item i) and shadow rays (slot 2i: the sun, 2i + 1:
+/// the camera light) to scratch arrays with their ranks in the block, and the block's
+/// counts to `block_counts` (survivors at 2b, shadow rays at 2b + 1).
 struct ShadeKernel {
   static constexpr std::uint32_t block_threads = path_block_threads;
   struct Shared {
@@ -222,10 +224,10 @@ struct ShadeKernel {
   const Hit* hits;
   PathState* paths;
   Ray* next_rays;             // scratch: continuation ray of item i
-  Ray* shadow_rays;           // scratch: shadow ray of item i
-  Vec3f* shadow_light;        // scratch: light the shadow ray carries when unoccluded
+  Ray* shadow_rays;           // scratch: shadow rays of item i at 2i, 2i + 1
+  Vec3f* shadow_light;        // scratch: light each shadow ray carries when unoccluded
   std::uint32_t* keep_rank;   // rank in block, or dropped_rank
-  std::uint32_t* shadow_rank; // rank in block, or dropped_rank
+  std::uint32_t* shadow_rank; // rank in block of each shadow slot, or dropped_rank
   std::uint32_t* block_counts;
 
   template <class Block>
@@ -233,14 +235,15 @@ struct ShadeKernel {
     using namespace render_math;
     block.phase([&](std::uint32_t t) {
       const std::uint64_t i = block.global_thread(t);
-      std::uint32_t keep = 0, shadow = 0;
-      if (i < n) shade(i, keep, shadow);
+      std::uint32_t keep = 0, sun = 0, lamp = 0;
+      if (i < n) shade(i, keep, sun, lamp);
       shared.keep.items[t] = keep;
-      shared.shadow.items[t] = shadow;
+      shared.shadow.items[t] = sun + lamp;
       // The flags also go to global memory: the scans overwrite the shared copies.
       if (i < n) {
         keep_rank[i] = keep;
-        shadow_rank[i] = shadow;
+        shadow_rank[2 * i] = sun;
+        shadow_rank[2 * i + 1] = lamp;
       }
     });
     const std::uint32_t kept = block_exclusive_scan(block, shared.keep, Plus{}, 0u);
@@ -249,7 +252,9 @@ struct ShadeKernel {
       const std::uint64_t i = block.global_thread(t);
       if (i < n) {
         keep_rank[i] = keep_rank[i] != 0 ? shared.keep.items[t] : dropped_rank;
-        shadow_rank[i] = shadow_rank[i] != 0 ? shared.shadow.items[t] : dropped_rank;
+        const std::uint32_t first = shared.shadow.items[t], sun = shadow_rank[2 * i];
+        shadow_rank[2 * i] = sun != 0 ? first : dropped_rank;
+        shadow_rank[2 * i + 1] = shadow_rank[2 * i + 1] != 0 ? first + sun : dropped_rank;
       }
       if (t == 0) {
         block_counts[2 * std::uint64_t(block.index())] = kept;
@@ -259,7 +264,7 @@ struct ShadeKernel {
   }
 
   // One path's event: sky on escape, else light sampling and continuation.
-  OOC_HD void shade(std::uint64_t i, std::uint32_t& keep, std::uint32_t& shadow) const {
+  OOC_HD void shade(std::uint64_t i, std::uint32_t& keep, std::uint32_t& sun, std::uint32_t& lamp) const {
     using namespace render_math;
     const std::uint32_t path = queue[i];
     const Ray ray = rays[i];
@@ -291,30 +296,23 @@ struct ShadeKernel {
     const Vec3f weight = mul(state.throughput, params.albedo);  // BRDF albedo/pi times pi/cos pdf
     const float inv_pi = 0.318309886183790672f;
 
-    // Next-event estimation: one shadow ray, to the sun or to the camera light, chosen with
-    // probability proportional to what each would bring unoccluded, so the estimate is
-    // their sum times the chosen one's visibility.
-    Vec3f sun_light{0.0f, 0.0f, 0.0f}, camera_light{0.0f, 0.0f, 0.0f};
+    // Next-event estimation: a shadow ray to each light that would light this point
+    // (the sun and the camera light, each with its own ray: choosing one of them would
+    // add noise wherever the chosen one is occluded, e.g. the sun inside a closed room).
     const float cos_sun = dot(normal, params.sun_direction);
-    if (cos_sun > 0.0f) sun_light = scale(mul(weight, params.sun_irradiance), cos_sun * inv_pi);
+    if (params.sun_on != 0 && cos_sun > 0.0f) {
+      shadow_light[2 * i] = scale(mul(weight, params.sun_irradiance), cos_sun * inv_pi);
+      shadow_rays[2 * i] = Ray{origin, 0.0f, params.sun_direction, __builtin_huge_valf()};
+      sun = 1;
+    }
     const Vec3f to_light = sub(params.camera_light_position, origin);
     const float d2 = dot(to_light, to_light);
     const float cos_cam = d2 > 0.0f ? dot(normal, to_light) / std::sqrt(d2) : 0.0f;
-    if (cos_cam > 0.0f && params.camera_light_intensity > 0.0f) {
+    if (params.camera_light_intensity > 0.0f && cos_cam > 0.0f && std::isfinite(d2)) {
       const float e = params.camera_light_intensity / std::fmax(d2, params.camera_light_min_d2);
-      camera_light = scale(weight, e * cos_cam * inv_pi);
-    }
-    const float w_sun = sun_light.x + sun_light.y + sun_light.z;
-    const float w_cam = camera_light.x + camera_light.y + camera_light.z;
-    const float w_all = w_sun + w_cam;
-    if (w_all > 0.0f && std::isfinite(w_all)) {
-      const bool pick_sun = u[3] * w_all < w_sun;
-      const Vec3f chosen = pick_sun ? sun_light : camera_light;
-      const float w = pick_sun ? w_sun : w_cam;
-      shadow_light[i] = scale(chosen, w_all / w);
-      shadow_rays[i] = pick_sun ? Ray{origin, 0.0f, params.sun_direction, __builtin_huge_valf()}
-                                : Ray{origin, 0.0f, to_light, 1.0f};  // the light at t = 1
-      shadow = 1;
+      shadow_light[2 * i + 1] = scale(weight, e * cos_cam * inv_pi);
+      shadow_rays[2 * i + 1] = Ray{origin, 0.0f, to_light, 1.0f};  // the light at t = 1
+      lamp = 1;
     }
 
     // Continuation: cosine-distributed, so the weight is the albedo; Russian roulette from
@@ -348,12 +346,9 @@ struct CompactKernel {
   const std::uint32_t* shadow_rank;
   const Ray* next_rays_scratch;
   const Ray* shadow_rays_scratch;
-  const Vec3f* shadow_light_scratch;
   std::uint32_t* next_queue;
   Ray* next_rays;
-  std::uint32_t* shadow_queue;
   Ray* shadow_rays;
-  Vec3f* shadow_light;
 
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
@@ -366,22 +361,22 @@ struct CompactKernel {
         next_queue[at] = queue[i];
         next_rays[at] = next_rays_scratch[i];
       }
-      if (shadow_rank[i] != dropped_rank) {
-        const std::uint64_t at = std::uint64_t(block_offsets[2 * b + 1]) + shadow_rank[i];
-        shadow_queue[at] = queue[i];
-        shadow_rays[at] = shadow_rays_scratch[i];
-        shadow_light[at] = shadow_light_scratch[i];
-      }
+      for (std::uint64_t k = 2 * i; k < 2 * i + 2; ++k)
+        if (shadow_rank[k] != dropped_rank)
+          shadow_rays[std::uint64_t(block_offsets[2 * b + 1]) + shadow_rank[k]] = shadow_rays_scratch[k];
     });
   }
 };
 
-/// Step 4: adds the light of every unoccluded shadow ray to its path (one shadow ray a
-/// path at most, so no two threads touch one path).
+/// Step 4: adds to each shaded path the light of its unoccluded shadow rays, sun first.
+/// One thread a path (the same blocks as the shade kernel's, so the same block offsets),
+/// so no two threads touch one path and the order of the additions is fixed.
 struct ShadowKernel {
   static constexpr std::uint32_t block_threads = path_block_threads;
   std::uint64_t n;
-  const std::uint32_t* shadow_queue;
+  const std::uint32_t* block_offsets;
+  const std::uint32_t* queue;
+  const std::uint32_t* shadow_rank;
   const Hit* hits;
   const Vec3f* shadow_light;
   PathState* paths;
@@ -390,9 +385,13 @@ struct ShadowKernel {
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
       const std::uint64_t i = block.global_thread(t);
-      if (i >= n || hits[i].hit()) return;
-      PathState& s = paths[shadow_queue[i]];
-      s.radiance = render_math::add(s.radiance, shadow_light[i]);
+      if (i >= n) return;
+      const std::uint64_t first = block_offsets[2 * std::uint64_t(block.index()) + 1];
+      for (std::uint64_t k = 2 * i; k < 2 * i + 2; ++k) {
+        if (shadow_rank[k] == dropped_rank || hits[first + shadow_rank[k]].hit()) continue;
+        PathState& s = paths[queue[i]];
+        s.radiance = render_math::add(s.radiance, shadow_light[k]);
+      }
     });
   }
 };
@@ -453,6 +452,7 @@ class PathTracer {
     params_.sky_up = up;
     params_.sun_direction = sun;
     params_.sun_irradiance = sun_on ? config_.sun.irradiance : Vec3f{0.0f, 0.0f, 0.0f};
+    params_.sun_on = sun_on ? 1u : 0u;
     params_.camera_light_position = camera.eye;
     params_.camera_light_intensity = config_.camera_light.irradiance * focus * focus;
     params_.camera_light_min_d2 = (config_.camera_light.radius * focus) * (config_.camera_light.radius * focus);
@@ -465,16 +465,14 @@ class PathTracer {
     const std::uint64_t blocks = blocks_for(w, detail::path_block_threads);
     queue_.resize(w);
     next_queue_.resize(w);
-    shadow_queue_.resize(w);
     rays_.resize(w);
     scratch_rays_.resize(w);
-    shadow_rays_.resize(w);
-    scratch_shadow_rays_.resize(w);
-    hits_.resize(w);
-    shadow_light_.resize(w);
-    scratch_shadow_light_.resize(w);
+    shadow_rays_.resize(2 * w);
+    scratch_shadow_rays_.resize(2 * w);
+    hits_.resize(2 * w);
+    shadow_light_.resize(2 * w);
     keep_rank_.resize(w);
-    shadow_rank_.resize(w);
+    shadow_rank_.resize(2 * w);
     paths_.resize(w);
     block_counts_.resize(2 * blocks);
     block_offsets_.resize(2 * blocks);
@@ -521,7 +519,7 @@ class PathTracer {
         device_->launch("path.shade", blocks,
                         detail::ShadeKernel{params_, depth, n, queue_.data(), rays_.data(), hits_.data(),
                                             paths_.data(), scratch_rays_.data(), scratch_shadow_rays_.data(),
-                                            scratch_shadow_light_.data(), keep_rank_.data(), shadow_rank_.data(),
+                                            shadow_light_.data(), keep_rank_.data(), shadow_rank_.data(),
                                             block_counts_.data()});
         std::uint64_t kept = 0, shadowed = 0;
         for (std::uint64_t b = 0; b < blocks; ++b) {
@@ -533,15 +531,14 @@ class PathTracer {
         device_->launch("path.compact", blocks,
                         detail::CompactKernel{n, block_offsets_.data(), queue_.data(), keep_rank_.data(),
                                               shadow_rank_.data(), scratch_rays_.data(), scratch_shadow_rays_.data(),
-                                              scratch_shadow_light_.data(), next_queue_.data(), rays_.data(),
-                                              shadow_queue_.data(), shadow_rays_.data(), shadow_light_.data()});
+                                              next_queue_.data(), rays_.data(), shadow_rays_.data()});
         // 4. Shadow rays; the hits array is free again once shading has read it.
         if (shadowed > 0) {
           trace(shadow_rays_.data(), hits_.data(), shadowed);
           fs.shadow_rays += shadowed;
-          device_->launch("path.shadow", blocks_for(shadowed, detail::path_block_threads),
-                          detail::ShadowKernel{shadowed, shadow_queue_.data(), hits_.data(), shadow_light_.data(),
-                                               paths_.data()});
+          device_->launch("path.shadow", blocks,
+                          detail::ShadowKernel{n, block_offsets_.data(), queue_.data(), shadow_rank_.data(),
+                                               hits_.data(), shadow_light_.data(), paths_.data()});
         }
         // 5. The survivors are the next queue.
         queue_.swap(next_queue_);
@@ -589,10 +586,10 @@ class PathTracer {
   std::uint32_t frames_ = 0;
   std::vector<double> sum_;
   std::vector<FrameStats> stats_;
-  std::vector<std::uint32_t> queue_, next_queue_, shadow_queue_;
+  std::vector<std::uint32_t> queue_, next_queue_;
   std::vector<Ray> rays_, scratch_rays_, shadow_rays_, scratch_shadow_rays_;
   std::vector<Hit> hits_;
-  std::vector<Vec3f> shadow_light_, scratch_shadow_light_;
+  std::vector<Vec3f> shadow_light_;
   std::vector<std::uint32_t> keep_rank_, shadow_rank_;
   std::vector<detail::PathState> paths_;
   std::vector<std::uint32_t> block_counts_, block_offsets_;
