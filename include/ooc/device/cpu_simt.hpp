@@ -248,7 +248,17 @@ class CpuSimtDevice {
     std::size_t rounded = (bytes + allocation_alignment - 1) / allocation_alignment * allocation_alignment;
     void* p = std::aligned_alloc(allocation_alignment, rounded > 0 ? rounded : allocation_alignment);
     if (p == nullptr) throw std::bad_alloc();
-    if (options_.shuffle) std::memset(p, 0xA5, rounded);
+    // Device memory is resident when cudaMalloc returns: touch every page now (in
+    // parallel, where each thread will use it), so first-touch page faults do not land
+    // in the kernels that happen to use fresh memory first and distort their timing.
+    const unsigned char fill = options_.shuffle ? 0xA5 : 0x00;
+    const std::int64_t chunks = std::int64_t((rounded + (1u << 20) - 1) >> 20);
+#pragma omp parallel for schedule(static) num_threads(worker_threads())
+    for (std::int64_t c = 0; c < chunks; ++c) {
+      const std::size_t begin = std::size_t(c) << 20;
+      const std::size_t len = rounded - begin < (std::size_t(1) << 20) ? rounded - begin : (std::size_t(1) << 20);
+      std::memset(static_cast<unsigned char*>(p) + begin, fill, len);
+    }
     return p;
   }
   /// Frees memory from `allocate`.
