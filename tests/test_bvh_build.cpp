@@ -114,3 +114,107 @@ TEST_CASE("hlbvh build: the bunny equals the reference layout for every arena, p
     CHECK(stats.stages.size() == 7);
   }
 }
+
+TEST_CASE("hlbvh build: procedural extremes equal the reference layout") {
+  Device device = ooc_test::make_device();
+  // Thousands of identical triangles (duplicate codes split by count), a flat scene, a
+  // soup, tiny triangles far from the origin, shelves of bunnies.
+  for (const char* spec : {"builtin:identical:triangles=5000", "builtin:coplanar:triangles=20000",
+                           "builtin:soup:triangles=30000", "builtin:far:triangles=10000",
+                           "builtin:shelves:copies=2:shelves=1"}) {
+    CAPTURE(spec);
+    const ooc::Scene scene = ooc::make_procedural_scene(spec);
+    for (std::uint32_t page : {512u, 16384u}) {
+      CAPTURE(page);
+      const Oracle o = oracle(scene, 1, page);
+      ooc::HlbvhBuildConfig config;
+      config.page_elements = page;
+      const ooc::Hlbvh h = build(device, scene, 32ull << 20, config);
+      CHECK(layout_difference(h, o.layout) == "");
+      const ooc::BvhTree tree = ooc::hlbvh_canonical_tree(h);
+      CHECK(tree.nodes.size() == 2 * scene.triangle_count() - 1);
+      ooc::ValidateOptions options;
+      options.tight_boxes = true;
+      const ooc::BvhValidation report = ooc::validate_tree(tree, o.input.boxes, options);
+      CHECK_MESSAGE(report.ok(), report.summary());
+    }
+  }
+}
+
+TEST_CASE("hlbvh build: one triangle, two triangles, none") {
+  Device device = ooc_test::make_device();
+  for (std::uint64_t n : {1u, 2u, 3u}) {
+    CAPTURE(n);
+    const ooc::Scene scene = ooc::make_procedural_scene("builtin:soup:triangles=" + std::to_string(n));
+    for (std::uint32_t root_bits : {0u, 20u}) {
+      const Oracle o = oracle(scene, 1, 16384);
+      ooc::HlbvhBuildConfig config;
+      config.root_bits = root_bits;
+      const ooc::Hlbvh h = build(device, scene, 16ull << 20, config);
+      CHECK(layout_difference(h, o.layout) == "");
+      CHECK(h.treelets.size() == 1);
+      CHECK(ooc::hlbvh_canonical_tree(h).nodes.size() == 2 * n - 1);
+    }
+  }
+  ooc::Scene empty = ooc::Scene::allocate(ooc::SceneLayout::make(0, 0));
+  const ooc::Hlbvh h = build(device, empty, 1ull << 20, {});
+  CHECK(h.top_links.empty());
+  CHECK(h.treelets.empty());
+  CHECK(ooc::hlbvh_canonical_tree(h).nodes.empty());
+}
+
+TEST_CASE("hlbvh build: bit-identical on every device, thread count and request order") {
+  const ooc::Scene scene = bunny();
+  ooc::HlbvhBuildConfig config;
+  config.page_elements = 1024;
+  config.root_bits = 12;
+  Device first = ooc_test::make_device();
+  const ooc::Hlbvh expected = build(first, scene, 3ull << 20, config);
+  for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
+    Device device(options);
+    for (bool shuffle : {false, true})
+      for (ooc::EvictionPolicy eviction : {ooc::EvictionPolicy::paper, ooc::EvictionPolicy::lru}) {
+        CAPTURE(options.threads);
+        CAPTURE(options.shuffle);
+        CAPTURE(shuffle);
+        ooc::HlbvhBuildConfig c = config;
+        c.paging.shuffle_requests = shuffle;
+        c.paging.eviction = eviction;
+        CHECK(layout_difference(build(device, scene, shuffle ? 3ull << 20 : 48ull << 20, c), expected) == "");
+      }
+  }
+}
+
+TEST_CASE("hlbvh build: an arena below the minimum names the minimum, and the minimum works") {
+  const ooc::Scene scene = bunny();
+  Device device = ooc_test::make_device();
+  ooc::HlbvhBuildConfig config;
+  config.page_elements = 2048;
+  config.root_bits = 0;
+  const Oracle o = oracle(scene, 1, config.page_elements);
+  // Find the least arena that builds, by bisection over what the errors say.
+  std::uint64_t lo = 64 << 10, hi = 64ull << 20;
+  std::uint64_t reported = 0;
+  try {
+    build(device, scene, lo, config);
+    FAIL("a 64 KiB arena built the bunny");
+  } catch (const ooc::BuildArenaTooSmall& e) {
+    reported = e.needed();
+    CHECK(std::string(e.what()).find(std::to_string(e.needed())) != std::string::npos);
+  } catch (const std::runtime_error& e) {
+    // Setup or sort may refuse first; their messages also carry the minimum.
+    CHECK(std::string(e.what()).find("needs") != std::string::npos);
+  }
+  while (hi - lo > (16 << 10)) {
+    const std::uint64_t mid = lo + (hi - lo) / 2;
+    try {
+      build(device, scene, mid, config);
+      hi = mid;
+    } catch (const std::runtime_error&) {
+      lo = mid;
+    }
+  }
+  CAPTURE(reported);
+  CAPTURE(hi);
+  CHECK(layout_difference(build(device, scene, hi, config), o.layout) == "");
+}

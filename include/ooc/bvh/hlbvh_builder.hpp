@@ -150,6 +150,12 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
   Hlbvh h;
   h.primitive_count = n;
   h.leaf_size = config.leaf_size;
+  if (n == 0) {
+    for (const char* name : {"setup", "sort", "stage1", "stage2", "stage3a", "stage3b", "refit"})
+      stats.stages.push_back(stage(name));
+    if (stats_out != nullptr) *stats_out = stats;
+    return h;
+  }
   std::vector<std::uint64_t> codes(n);
   h.triangle_ids.resize(n);
   {
@@ -182,12 +188,6 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     s.traffic = stats.sort.traffic;
     s.rounds = stats.sort.buckets + stats.sort.in_core_merges + stats.sort.sampled_rounds;
     stats.stages.push_back(s);
-  }
-  if (n == 0) {
-    for (const char* name : {"stage1", "stage2", "stage3a", "stage3b", "refit"}) stats.stages.push_back(stage(name));
-    stats.peak_arena_bytes = arena.peak();
-    if (stats_out != nullptr) *stats_out = stats;
-    return h;
   }
 
   // Stage 1: the root treelet (or the root alone).
