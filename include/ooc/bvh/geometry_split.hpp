@@ -287,22 +287,36 @@ std::uint64_t geometry_pool_bytes(const GeometrySources& src, std::uint64_t pool
                    one(Vec3f{}, src.vertices)});
 }
 
-/// Arena bytes one stage 3a round of M triangles over R roots takes (beside the pools).
+namespace detail {
+/// Temporary bytes of the round's scans and sort.
+inline std::uint64_t geometry_temp_bytes(std::uint64_t m, std::uint64_t r) {
+  return std::max<std::uint64_t>({device_scan_temp_bytes<std::uint32_t>(3 * m), device_scan_temp_bytes<std::uint32_t>(r),
+                                  device_segmented_scan_temp_bytes<std::uint32_t>(m),
+                                  device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(3 * m)});
+}
+}  // namespace detail
+
+/// Arena bytes of what a stage 3a round of M triangles over R roots leaves for stage 3b:
+/// the roots' slots and vertex bases, the local indices and (at most one a corner) vertices.
+template <class Device>
+std::uint64_t geometry_kept_bytes(std::uint64_t m, std::uint64_t r) {
+  using Arena = DeviceArena<Device>;
+  return 2 * Arena::template footprint<std::uint32_t>(r + 1) + Arena::template footprint<std::uint32_t>(3 * m) +
+         Arena::template footprint<Vec3f>(3 * m);
+}
+
+/// Arena bytes a stage 3a round of M triangles over R roots takes at its peak, beside the
+/// pools: what it keeps and its temporaries (root firsts, heads, TIP, STI, VI, keys,
+/// values, VH, SVH, scan and sort space, the round driver's flags).
 template <class Device>
 std::uint64_t geometry_round_bytes(std::uint64_t m, std::uint64_t r) {
   using Arena = DeviceArena<Device>;
   const std::uint64_t corners = 3 * m;
-  const std::uint64_t scan_temp =
-      std::max<std::uint64_t>({device_scan_temp_bytes<std::uint32_t>(corners), device_scan_temp_bytes<std::uint32_t>(r),
-                               device_segmented_scan_temp_bytes<std::uint32_t>(m),
-                               device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(corners)});
-  return 3 * Arena::template footprint<std::uint32_t>(r + 1) +  // counts/first slot, root first, vertex base
-         3 * Arena::template footprint<std::uint32_t>(m) +      // heads, NSF/TIP, STI
-         Arena::template footprint<TriangleIndices>(m) +         // VI
+  return geometry_kept_bytes<Device>(m, r) + Arena::template footprint<std::uint32_t>(r) +
+         3 * Arena::template footprint<std::uint32_t>(m) + Arena::template footprint<TriangleIndices>(m) +
          Arena::template footprint<std::uint64_t>(corners) + 3 * Arena::template footprint<std::uint32_t>(corners) +
-         Arena::template footprint<std::uint32_t>(corners) +  // local indices
-         Arena::template footprint<Vec3f>(corners) +          // local vertices (at most one a corner)
-         Arena::template footprint<unsigned char>(scan_temp) + RoundDriver<Device>::arena_bytes(corners);
+         Arena::template footprint<unsigned char>(detail::geometry_temp_bytes(m, r)) +
+         RoundDriver<Device>::arena_bytes(corners);
 }
 
 /// Stage 3a for one round: the roots `root_first[r]`, `root_count[r]` (host, sorted
@@ -328,24 +342,24 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   const std::uint64_t corners = 3 * m;
 
   // NodeLength and its scan; heads and NSF; TIP by the segmented scan.
+  // What stage 3b reads stays in the caller's scope; the rest is freed on return, so 3b
+  // gets that room back (allocated after the kept arrays, it frees as one block).
   g.first_slot = scope.template allocate<std::uint32_t>(r + 1, "stage3a.first_slot");
-  auto first_dev = scope.template allocate<std::uint32_t>(r, "stage3a.root_first");
   g.vertex_base = scope.template allocate<std::uint32_t>(r + 1, "stage3a.vertex_base");
-  auto heads = scope.template allocate<std::uint32_t>(m, "stage3a.heads");
-  auto tip = scope.template allocate<std::uint32_t>(m, "stage3a.tip");
-  auto sti = scope.template allocate<std::uint32_t>(m, "stage3a.sti");
-  auto vi = scope.template allocate<TriangleIndices>(m, "stage3a.vi");
-  auto keys = scope.template allocate<std::uint64_t>(corners, "stage3a.keys");
-  auto values = scope.template allocate<std::uint32_t>(corners, "stage3a.values");
-  auto vh = scope.template allocate<std::uint32_t>(corners, "stage3a.vh");
-  auto svh = scope.template allocate<std::uint32_t>(corners, "stage3a.svh");
   g.local_indices = scope.template allocate<std::uint32_t>(corners, "stage3a.local_indices");
   g.local_vertices = scope.template allocate<Vec3f>(corners, "stage3a.local_vertices");
-  const std::uint64_t temp_bytes =
-      std::max<std::uint64_t>({device_scan_temp_bytes<std::uint32_t>(corners), device_scan_temp_bytes<std::uint32_t>(r),
-                               device_segmented_scan_temp_bytes<std::uint32_t>(m),
-                               device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(corners)});
-  auto temp = scope.template allocate<unsigned char>(temp_bytes, "stage3a.temp");
+  ArenaScope<Device> temporaries(arena);
+  auto first_dev = temporaries.template allocate<std::uint32_t>(r, "stage3a.root_first");
+  auto heads = temporaries.template allocate<std::uint32_t>(m, "stage3a.heads");
+  auto tip = temporaries.template allocate<std::uint32_t>(m, "stage3a.tip");
+  auto sti = temporaries.template allocate<std::uint32_t>(m, "stage3a.sti");
+  auto vi = temporaries.template allocate<TriangleIndices>(m, "stage3a.vi");
+  auto keys = temporaries.template allocate<std::uint64_t>(corners, "stage3a.keys");
+  auto values = temporaries.template allocate<std::uint32_t>(corners, "stage3a.values");
+  auto vh = temporaries.template allocate<std::uint32_t>(corners, "stage3a.vh");
+  auto svh = temporaries.template allocate<std::uint32_t>(corners, "stage3a.svh");
+  const std::uint64_t temp_bytes = detail::geometry_temp_bytes(m, r);
+  auto temp = temporaries.template allocate<unsigned char>(temp_bytes, "stage3a.temp");
 
   arena.upload(first_dev, 0, root_first.data(), r, "stage3a.root_first");
   arena.upload(g.vertex_base, 0, root_count.data(), r, "stage3a.node_length");  // NodeLength, scanned below

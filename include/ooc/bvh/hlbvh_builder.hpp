@@ -107,7 +107,10 @@ inline double seconds_since(std::chrono::steady_clock::time_point start) {
 /// Free arena bytes a stage-3 round of M triangles in R roots takes, pools beside.
 template <class Device>
 std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r) {
-  return geometry_round_bytes<Device>(m, r) + emission_round_bytes<Device>(m, r) + 4 * DeviceArena<Device>::alignment;
+  // 3a's temporaries are gone when 3b allocates: the peak is the larger of the two.
+  return std::max(geometry_round_bytes<Device>(m, r),
+                  geometry_kept_bytes<Device>(m, r) + emission_round_bytes<Device>(m, r)) +
+         4 * DeviceArena<Device>::alignment;
 }
 
 }  // namespace detail

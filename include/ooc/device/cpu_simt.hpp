@@ -228,7 +228,9 @@ class CpuSimtDevice {
         void* raw = ::operator new(sizeof(Shared) > 0 ? sizeof(Shared) : 1, std::align_val_t(64));
         Shared* shared = static_cast<Shared*>(raw);
         std::uint32_t order[block_threads];
-#pragma omp for schedule(static)
+        // Blocks go to workers as they free up: blocks of unequal work (one a large root)
+        // balance, and results cannot depend on it (blocks are independent).
+#pragma omp for schedule(dynamic, 1)
         for (std::int64_t b = 0; b < blocks; ++b) {
           if (shuffle) std::memset(static_cast<void*>(shared), 0xA5, sizeof(Shared));
           CpuBlock<block_threads> block(std::uint32_t(b), std::uint32_t(blocks), shuffle ? order : nullptr, seed);
