@@ -331,6 +331,62 @@ TEST_CASE("a floor under the sun has radiance albedo E cos / pi in every pixel, 
   }
 }
 
+TEST_CASE("the camera light gives irradiance E at the target distance, falling with the squared distance") {
+  ooc::Scene scene = floor_scene();
+  ooc_test::EmbreeTracer tracer(scene);
+  auto device = ooc_test::make_device();
+  // Odd sizes: a pixel is centred on the target. Direct light only (one event, sky black).
+  ooc::PathTracerConfig config = dark_config(41, 31, 1);
+  config.spp = 16;
+  config.albedo = {0.5f, 0.6f, 0.7f};
+  config.camera_light.irradiance = 2.0f;
+  const ooc::Camera cam = floor_camera();
+  ooc::PathTracer<ooc::CpuSimtDevice> pt(device, cam, config);
+  pt.render(tracer);
+  const ooc::Image img = pt.image();
+  const ooc::CameraFrame f = ooc::make_camera_frame(cam, 41.0f / 31.0f);
+  const float focus2 = 18.0f;  // |eye - target|^2 with the eye at (0, 3, 3)
+  for (std::uint32_t py = 4; py < 31; py += 5)  // from row 4: nearer the top a footprint spans too much
+    for (std::uint32_t px = 1; px < 41; px += 8) {
+      // The floor point at the pixel centre: radiance a/pi * E * focus^2 / d^2 * cos.
+      const ooc::Ray r = f.ray((float(px) + 0.5f) / 41.0f, (float(py) + 0.5f) / 31.0f);
+      const float t = -r.origin.y / r.direction.y;
+      const Vec3f p{r.origin.x + t * r.direction.x, 0.0f, r.origin.z + t * r.direction.z};
+      const Vec3f l = ooc::render_math::sub(cam.eye, p);
+      const float d2 = ooc::render_math::dot(l, l);
+      const float expected = 0.6f / 3.14159265f * 2.0f * focus2 / d2 * (l.y / std::sqrt(d2));
+      // The pixel's footprint averages a smooth function: 2% covers its curvature.
+      INFO("pixel " << px << ", " << py);
+      CHECK(std::fabs(img.at(px, py, 1) - expected) < 0.02f * expected);
+    }
+  const ooc::FrameStats& fs = pt.frame_stats().back();
+  CHECK(fs.shadow_rays == fs.paths);
+}
+
+TEST_CASE("with no bounces the camera sees the sky and black surfaces, and traces camera rays only") {
+  ooc::Scene scene = floor_scene();
+  ooc_test::EmbreeTracer tracer(scene);
+  auto device = ooc_test::make_device();
+  ooc::PathTracerConfig config = dark_config(32, 32, 0);
+  config.spp = 1;
+  config.sky.horizon = {0.5f, 0.5f, 0.5f};
+  config.sky.zenith = {0.5f, 0.5f, 0.5f};
+  config.sun.irradiance = {1.0f, 1.0f, 1.0f};
+  config.camera_light.irradiance = 1.0f;
+  ooc::Camera cam;  // level with the floor, 1 above it: the top half sees the sky
+  cam.eye = {0.0f, 1.0f, 0.0f};
+  cam.target = {0.0f, 1.0f, -10.0f};
+  ooc::PathTracer<ooc::CpuSimtDevice> pt(device, cam, config);
+  pt.render(tracer);
+  const ooc::Image img = pt.image();
+  CHECK(img.at(16, 2, 0) == 0.5f);
+  CHECK(img.at(16, 29, 0) == 0.0f);
+  const ooc::FrameStats& fs = pt.frame_stats().back();
+  CHECK(fs.primary_rays == fs.paths);
+  CHECK(fs.bounce_rays == 0);
+  CHECK(fs.shadow_rays == 0);
+}
+
 TEST_CASE("sun shadows agree with Embree's occlusion of the pixel footprint") {
   std::vector<Vec3f> corners;
   add_quad_y(corners, -1000.0f, 1000.0f, -1000.0f, 1000.0f, 0.0f);
