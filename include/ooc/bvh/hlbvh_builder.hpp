@@ -291,7 +291,10 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     const std::uint64_t pool_budget = std::uint64_t(double(free - least) * config.stage3_pool_fraction);
     const std::uint64_t pools = geometry_pool_bytes<Device>(src, pool_budget, p);
     const std::uint64_t room = free > pools ? free - pools : 0;
-    std::vector<std::uint32_t> first_r, count_r, node_count, host_words;
+    // At most 2c - 1 nodes (8 words each), 3 index words and 3 vertices (9 words) a
+    // triangle: reserved (not touched) so the segments never move while they grow.
+    h.segments.reserve(28 * n);
+    std::vector<std::uint32_t> first_r, count_r, node_count;
     std::vector<std::uint64_t> segment_offset;
     for (std::uint64_t r0 = 0; r0 < k_roots;) {
       // The round: as many roots as fit (at least one: `least` showed it does).
@@ -320,12 +323,11 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       arena.upload(round_codes, 0, codes.data() + first_r[0], m, "stage3b.codes");
       auto ranges = scope.template allocate<NodeLink>(2 * m, "stage3b.ranges");
       auto links = scope.template allocate<NodeLink>(2 * m, "stage3b.links");
-      auto boxes = scope.template allocate<Aabb>(2 * m, "stage3b.boxes");
+      auto levels = scope.template allocate<std::uint32_t>(r * treelet_level_words, "stage3b.levels");
       auto counts = scope.template allocate<std::uint32_t>(r, "stage3b.node_count");
       arena.device().launch("stage3b.emit", r,
-                            EmitTreeletsKernel{round_codes.data, g.first_slot.data, g.local_indices.data,
-                                               g.local_vertices.data, g.vertex_base.data, ranges.data, links.data,
-                                               boxes.data, counts.data, config.leaf_size});
+                            EmitTreeletsKernel{round_codes.data, g.first_slot.data, ranges.data, links.data,
+                                               levels.data, counts.data, config.leaf_size});
       node_count.resize(r);
       arena.download(node_count.data(), counts, "stage3b.node_count");
       // The exact sizes' prefix scan gives each segment its place.
@@ -344,10 +346,9 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       auto offsets = scope.template allocate<std::uint64_t>(r, "stage3b.segment_offset");
       arena.upload(offsets, 0, segment_offset.data(), r, "stage3b.segment_offset");
       auto out = scope.template allocate<std::uint32_t>(words, "stage3b.segments");
-      arena.device().launch("stage3b.write", r,
-                            WriteSegmentsKernel{g.first_slot.data, counts.data, g.vertex_base.data, boxes.data,
-                                                links.data, g.local_indices.data, g.local_vertices.data,
-                                                offsets.data, out.data});
+      arena.device().launch("stage3b.refit", r,
+                            RefitTreeletsKernel{g.first_slot.data, links.data, levels.data, g.local_indices.data,
+                                                g.local_vertices.data, g.vertex_base.data, offsets.data, out.data});
       const std::uint64_t at = h.segments.size();
       h.segments.resize(at + words);
       arena.download(h.segments.data() + at, out, "stage3b.segments");
