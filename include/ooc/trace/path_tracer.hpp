@@ -212,9 +212,10 @@ struct GenerateKernel {
 /// counts to `block_counts` (survivors at 2b, shadow rays at 2b + 1).
 struct ShadeKernel {
   static constexpr std::uint32_t block_threads = path_block_threads;
+  // One scan of both counts: survivors in the low 16 bits, shadow rays in the high 16
+  // (a block has at most 128 survivors and 256 shadow rays, so neither part overflows).
   struct Shared {
-    BlockScanStorage<std::uint32_t, path_block_threads> keep;
-    BlockScanStorage<std::uint32_t, path_block_threads> shadow;
+    BlockScanStorage<std::uint32_t, path_block_threads> counts;
   };
   ShadeParams params;
   std::uint32_t depth;
@@ -237,8 +238,7 @@ struct ShadeKernel {
       const std::uint64_t i = block.global_thread(t);
       std::uint32_t keep = 0, sun = 0, lamp = 0;
       if (i < n) shade(i, keep, sun, lamp);
-      shared.keep.items[t] = keep;
-      shared.shadow.items[t] = sun + lamp;
+      shared.counts.items[t] = keep | (sun + lamp) << 16;
       // The flags also go to global memory: the scans overwrite the shared copies.
       if (i < n) {
         keep_rank[i] = keep;
@@ -246,19 +246,19 @@ struct ShadeKernel {
         shadow_rank[2 * i + 1] = lamp;
       }
     });
-    const std::uint32_t kept = block_exclusive_scan(block, shared.keep, Plus{}, 0u);
-    const std::uint32_t shadowed = block_exclusive_scan(block, shared.shadow, Plus{}, 0u);
+    const std::uint32_t total = block_exclusive_scan(block, shared.counts, Plus{}, 0u);
     block.phase([&](std::uint32_t t) {
       const std::uint64_t i = block.global_thread(t);
       if (i < n) {
-        keep_rank[i] = keep_rank[i] != 0 ? shared.keep.items[t] : dropped_rank;
-        const std::uint32_t first = shared.shadow.items[t], sun = shadow_rank[2 * i];
+        const std::uint32_t prefix = shared.counts.items[t];
+        keep_rank[i] = keep_rank[i] != 0 ? prefix & 0xFFFFu : dropped_rank;
+        const std::uint32_t first = prefix >> 16, sun = shadow_rank[2 * i];
         shadow_rank[2 * i] = sun != 0 ? first : dropped_rank;
         shadow_rank[2 * i + 1] = shadow_rank[2 * i + 1] != 0 ? first + sun : dropped_rank;
       }
       if (t == 0) {
-        block_counts[2 * std::uint64_t(block.index())] = kept;
-        block_counts[2 * std::uint64_t(block.index()) + 1] = shadowed;
+        block_counts[2 * std::uint64_t(block.index())] = total & 0xFFFFu;
+        block_counts[2 * std::uint64_t(block.index()) + 1] = total >> 16;
       }
     });
   }
