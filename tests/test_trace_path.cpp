@@ -198,6 +198,25 @@ TEST_CASE("random numbers are uniform, distinct per counter, and independent of 
   CHECK(ooc::random_uniform(5, 0, 0, 0, 1) != ooc::random_uniform(5 + (1ull << 32), 0, 0, 0, 1));
 }
 
+TEST_CASE("normalize_or_zero gives a unit vector for every finite nonzero input, zero otherwise") {
+  using ooc::render_math::normalize_or_zero;
+  const Vec3f cases[] = {{1e30f, 0.0f, 1e30f}, {3e38f, -3e38f, 0.0f}, {1e-40f, 1e-40f, 0.0f},
+                         {1e-45f, 0.0f, 0.0f}, {0.0f, -2.0f, 0.0f}, {1e-20f, 1e-20f, 1e-20f}};
+  for (const Vec3f& v : cases) {
+    const Vec3f n = normalize_or_zero(v);
+    INFO(v.x << ", " << v.y << ", " << v.z);
+    CHECK(std::fabs(ooc::render_math::length(n) - 1.0f) < 1e-6f);
+    // Same direction: n is parallel to v (cross product zero relative to |n|).
+    CHECK(ooc::render_math::length(ooc::render_math::cross(n, normalize_or_zero(v))) < 1e-6f);
+    CHECK((v.x > 0) == (n.x > 0));
+    CHECK((v.y < 0) == (n.y < 0));
+  }
+  for (const Vec3f& v : {Vec3f{0, 0, 0}, Vec3f{NAN, 1, 0}, Vec3f{INFINITY, 0, 0}, Vec3f{-0.0f, 0.0f, -0.0f}}) {
+    const Vec3f n = normalize_or_zero(v);
+    CHECK((n.x == 0.0f && n.y == 0.0f && n.z == 0.0f));
+  }
+}
+
 TEST_CASE("frame_scene puts the whole bounds inside the view, and not far beyond") {
   const ooc::Aabb boxes[] = {
       {{0, 0, 0}, {1, 1, 1}},       {{-3, 2, 5}, {10, 2.5f, 6}},   {{0, 0, 0}, {100, 0, 1}},

@@ -36,15 +36,23 @@ OOC_HD inline Vec3f cross(const Vec3f& a, const Vec3f& b) {
 }
 /// Euclidean length.
 OOC_HD inline float length(const Vec3f& a) { return std::sqrt(dot(a, a)); }
-/// `a` scaled to unit length, or the zero vector when `a` has no finite nonzero length
-/// (callers test for zero instead of dividing by it).
-OOC_HD inline Vec3f normalize_or_zero(const Vec3f& a) {
-  const float len = length(a);
-  if (!(len > 0.0f) || !std::isfinite(len)) return {0.0f, 0.0f, 0.0f};
-  return scale(a, 1.0f / len);
-}
 /// True when every component is finite.
 OOC_HD inline bool is_finite(const Vec3f& a) { return std::isfinite(a.x) && std::isfinite(a.y) && std::isfinite(a.z); }
+/// `a` scaled to unit length, or the zero vector when `a` is zero or not finite (callers
+/// test for zero instead of dividing by it). Divided by its largest component first, so
+/// that the squared length neither overflows (a triangle normal at 1e20) nor underflows
+/// (one of subnormal size): every finite nonzero vector has a direction.
+OOC_HD inline Vec3f normalize_or_zero(const Vec3f& a) {
+  float m = std::fmax(std::fabs(a.x), std::fmax(std::fabs(a.y), std::fabs(a.z)));
+  if (!(m > 0.0f) || !is_finite(a)) return {0.0f, 0.0f, 0.0f};
+  Vec3f b = a;
+  if (m < 1e-30f) {  // 1/m would overflow for subnormal m: scale up by 2^64 first (exact)
+    b = scale(b, 18446744073709551616.0f);
+    m *= 18446744073709551616.0f;
+  }
+  b = scale(b, 1.0f / m);
+  return scale(b, 1.0f / length(b));  // length(b) is in [1, sqrt 3]
+}
 }  // namespace render_math
 
 /// A pinhole camera: the eye looks at `target`, `up` gives the image's vertical, `fov_y`
