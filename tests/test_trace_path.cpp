@@ -544,6 +544,18 @@ TEST_CASE("the path tracer refuses bad configurations and cameras") {
   ooc::Camera bad;
   bad.target = bad.eye;
   CHECK_THROWS_AS(ooc::PathTracer<ooc::CpuSimtDevice>(device, bad, config), std::invalid_argument);
+  for (float q : {0.0f, 1.5f, NAN}) {
+    ooc::PathTracerConfig c = config;
+    c.rr_max_survival = q;
+    CHECK_THROWS_AS(ooc::PathTracer<ooc::CpuSimtDevice>(device, ooc::Camera{}, c), std::invalid_argument);
+  }
+  ooc::PathTracerConfig c = config;
+  c.camera_light.irradiance = -1.0f;
+  CHECK_THROWS_AS(ooc::PathTracer<ooc::CpuSimtDevice>(device, ooc::Camera{}, c), std::invalid_argument);
+  c = config;
+  c.wavefront_paths = 0;
+  CHECK_THROWS_AS(ooc::PathTracer<ooc::CpuSimtDevice>(device, ooc::Camera{}, c), std::invalid_argument);
+  CHECK_NOTHROW(ooc::PathTracer<ooc::CpuSimtDevice>(device, ooc::Camera{}, config));
 }
 
 TEST_CASE("images are written as PNG and PFM and read back; checksums and non-finite counts") {

@@ -310,9 +310,12 @@ struct ShadeKernel {
     const float cos_cam = d2 > 0.0f ? dot(normal, to_light) / std::sqrt(d2) : 0.0f;
     if (params.camera_light_intensity > 0.0f && cos_cam > 0.0f && std::isfinite(d2)) {
       const float e = params.camera_light_intensity / std::fmax(d2, params.camera_light_min_d2);
-      shadow_light[2 * i + 1] = scale(weight, e * cos_cam * inv_pi);
-      shadow_rays[2 * i + 1] = Ray{origin, 0.0f, to_light, 1.0f};  // the light at t = 1
-      lamp = 1;
+      const Vec3f light = scale(weight, e * cos_cam * inv_pi);
+      if (is_finite(light)) {  // a zero clamp radius and a point at the eye would overflow
+        shadow_light[2 * i + 1] = light;
+        shadow_rays[2 * i + 1] = Ray{origin, 0.0f, to_light, 1.0f};  // the light at t = 1
+        lamp = 1;
+      }
     }
 
     // Continuation: cosine-distributed, so the weight is the albedo; Russian roulette from
@@ -438,6 +441,11 @@ class PathTracer {
     if (std::uint64_t(config_.width) * config_.height > 0xFFFFFFFFull)
       throw std::invalid_argument("ooc: path tracer: more than 2^32 - 1 pixels");
     if (config_.wavefront_paths == 0) throw std::invalid_argument("ooc: path tracer: wavefront_paths must be at least 1");
+    if (!(config_.rr_max_survival > 0.0f && config_.rr_max_survival <= 1.0f))
+      throw std::invalid_argument("ooc: path tracer: rr_max_survival must be in (0, 1]");
+    if (!(config_.camera_light.radius >= 0.0f) || !std::isfinite(config_.camera_light.irradiance) ||
+        !(config_.camera_light.irradiance >= 0.0f))
+      throw std::invalid_argument("ooc: path tracer: the camera light needs a finite irradiance >= 0 and radius >= 0");
     frame_ = make_camera_frame(camera, float(config_.width) / float(config_.height));
     using namespace render_math;
     const Vec3f up = normalize_or_zero(config_.sky.up);
