@@ -274,19 +274,6 @@ inline std::uint64_t geometry_pool_slots(std::uint64_t pool_bytes, std::uint64_t
   return slots < pages ? slots : (pages > 0 ? pages : 1);
 }
 
-/// Arena bytes the largest of stage 3a's three paged arrays takes with `pool_bytes` of
-/// page slots (they run one at a time).
-template <class Device>
-std::uint64_t geometry_pool_bytes(const GeometrySources& src, std::uint64_t pool_bytes, std::uint32_t page_elements) {
-  auto one = [&](auto element, std::uint64_t size) {
-    using T = decltype(element);
-    return PagedArray<T, Device>::arena_bytes(size, page_elements,
-                                              geometry_pool_slots(pool_bytes, size, sizeof(T), page_elements));
-  };
-  return std::max({one(std::uint32_t{}, src.triangles), one(TriangleIndices{}, src.triangles),
-                   one(Vec3f{}, src.vertices)});
-}
-
 namespace detail {
 /// Temporary bytes of the round's scans and sort.
 inline std::uint64_t geometry_temp_bytes(std::uint64_t m, std::uint64_t r) {
@@ -319,16 +306,58 @@ std::uint64_t geometry_round_bytes(std::uint64_t m, std::uint64_t r) {
          RoundDriver<Device>::arena_bytes(corners);
 }
 
-/// Stage 3a for one round: the roots `root_first[r]`, `root_count[r]` (host, sorted
-/// positions, r < R, together M triangles) get their local geometry in `scope`. The three
-/// paged arrays (order, indices, positions) run one after the other, each with the page
-/// slots `pool_bytes` hold (at least one; `geometry_pool_bytes` is what that takes with
-/// the tables). Throws ArenaOverflow when the round does not fit.
+/// The three paged arrays stage 3a gathers from — the sorted triangle order, the index
+/// buffer, the vertex buffer — alive for all of stage 3, their pages kept resident from
+/// round to round with LRU eviction: consecutive rounds cover neighbouring Morton ranges,
+/// which mostly reference the same pages.
 template <class Device>
-RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device>& scope, const GeometrySources& src,
+struct GeometryPools {
+  PagedArray<std::uint32_t, Device> order;        ///< Scene triangle at each sorted position.
+  PagedArray<TriangleIndices, Device> indices;    ///< The index buffer.
+  PagedArray<Vec3f, Device> positions;            ///< The vertex buffer.
+
+  /// Pools of `slots[0..2]` slots (see `geometry_pool_slots`) over `src`.
+  GeometryPools(DeviceArena<Device>& arena, const GeometrySources& src, const std::uint64_t slots[3],
+                std::uint32_t page_elements)
+      : order(arena, const_cast<std::uint32_t*>(src.order), src.triangles, slots[0], page_elements, "order"),
+        indices(arena, const_cast<TriangleIndices*>(src.indices), src.triangles, slots[1], page_elements, "indices"),
+        positions(arena, const_cast<Vec3f*>(src.positions), src.vertices, slots[2], page_elements, "positions") {
+    order.keep_resident(true);
+    indices.keep_resident(true);
+    positions.keep_resident(true);
+  }
+};
+
+/// The slots of each of the three pools when `pool_bytes` are split among them in
+/// proportion to their arrays' bytes (at least one slot each).
+inline void geometry_pool_split(const GeometrySources& src, std::uint64_t pool_bytes, std::uint32_t page_elements,
+                                std::uint64_t slots[3]) {
+  const double bytes[3] = {4.0 * double(src.triangles), 12.0 * double(src.triangles), 12.0 * double(src.vertices)};
+  const double total = bytes[0] + bytes[1] + bytes[2];
+  const std::uint64_t element[3] = {4, 12, 12}, size[3] = {src.triangles, src.triangles, src.vertices};
+  for (int a = 0; a < 3; ++a) {
+    const double share = total > 0 ? double(pool_bytes) * bytes[a] / total : 0.0;
+    slots[a] = geometry_pool_slots(std::uint64_t(share), size[a], element[a], page_elements);
+  }
+}
+
+/// Arena bytes of the three pools with `pool_bytes` split among them (tables included).
+template <class Device>
+std::uint64_t geometry_pools_bytes(const GeometrySources& src, std::uint64_t pool_bytes, std::uint32_t page_elements) {
+  std::uint64_t slots[3];
+  geometry_pool_split(src, pool_bytes, page_elements, slots);
+  return PagedArray<std::uint32_t, Device>::arena_bytes(src.triangles, page_elements, slots[0]) +
+         PagedArray<TriangleIndices, Device>::arena_bytes(src.triangles, page_elements, slots[1]) +
+         PagedArray<Vec3f, Device>::arena_bytes(src.vertices, page_elements, slots[2]);
+}
+
+/// Stage 3a for one round: the roots `root_first[r]`, `root_count[r]` (host, sorted
+/// positions, r < R, together M triangles) get their local geometry in `scope`, gathered
+/// through `pools`. Throws ArenaOverflow when the round does not fit.
+template <class Device>
+RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device>& scope, GeometryPools<Device>& pools,
                                    const std::vector<std::uint32_t>& root_first,
-                                   const std::vector<std::uint32_t>& root_count, std::uint64_t pool_bytes,
-                                   std::uint32_t page_elements, const PagingConfig& paging,
+                                   const std::vector<std::uint32_t>& root_count, const PagingConfig& paging,
                                    GeometrySplitStats& stats) {
   RoundGeometry g;
   const std::uint64_t r = root_first.size();
@@ -377,17 +406,13 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
 
   // STI and VI through paging (the pools are freed before the sort needs its temp).
   RoundDriver<Device> driver(arena, paging);
-  auto slots_of = [&](std::uint64_t, std::uint64_t size, std::uint64_t element_bytes) {
-    return geometry_pool_slots(pool_bytes, size, element_bytes, page_elements);
-  };
   auto account = [&](const PagingStats& run) {
     ++stats.paging_runs;
     stats.paging_rounds += run.rounds;
     stats.pages_uploaded += run.pages_uploaded;
   };
   {
-    PagedArray<std::uint32_t, Device> order(arena, const_cast<std::uint32_t*>(src.order), src.triangles,
-                                            slots_of(0, src.triangles, 4), page_elements, "order");
+    auto& order = pools.order;
     account(driver.run(
         "stage3a.sti", m,
         [&](const PagingRound& round) {
@@ -397,8 +422,7 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
         order));
   }
   {
-    PagedArray<TriangleIndices, Device> indices(arena, const_cast<TriangleIndices*>(src.indices), src.triangles,
-                                                slots_of(0, src.triangles, 12), page_elements, "indices");
+    auto& indices = pools.indices;
     account(driver.run(
         "stage3a.vi", m,
         [&](const PagingRound& round) {
@@ -423,8 +447,7 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
                 detail::LocalIndicesKernel{keys.data, values.data, vh.data, svh.data, g.vertex_base.data,
                                            g.local_indices.data, corners});
   {
-    PagedArray<Vec3f, Device> positions(arena, const_cast<Vec3f*>(src.positions), src.vertices,
-                                        slots_of(0, src.vertices, 12), page_elements, "positions");
+    auto& positions = pools.positions;
     account(driver.run(
         "stage3a.vertices", corners,
         [&](const PagingRound& round) {

@@ -54,9 +54,10 @@ struct HlbvhBuildConfig {
   std::uint64_t large_root_threshold = 0;
   /// Pairs a sort bucket (§5.1: 32M, clamped to the arena).
   std::uint64_t sort_bucket_pairs = 32ull << 20;
-  /// Fraction of the free arena stage 3a's paged arrays get for page slots (the rest
-  /// holds the round's roots).
-  double stage3_pool_fraction = 0.125;
+  /// Fraction of the free arena (beyond stage 3's least) stage 3a's three paged arrays
+  /// get for page slots, split in proportion to their bytes; the rest holds the rounds.
+  /// Their pages stay resident from round to round (LRU).
+  double stage3_pool_fraction = 0.5;
   /// How the round driver pages.
   PagingConfig paging = {};
 };
@@ -118,7 +119,7 @@ std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r) {
 /// Least free arena bytes stage 3 needs when its largest large root has `largest` triangles.
 template <class Device>
 std::uint64_t stage3_min_arena_bytes(const GeometrySources& src, std::uint64_t largest, std::uint32_t page_elements) {
-  return detail::stage3_round_bytes<Device>(largest, 1) + geometry_pool_bytes<Device>(src, 0, page_elements);
+  return detail::stage3_round_bytes<Device>(largest, 1) + geometry_pools_bytes<Device>(src, 0, page_elements);
 }
 
 /// Builds the HLBVH of `scene` through `arena` (see the file comment). Everything taken
@@ -289,8 +290,12 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
                                    format_bytes(free) + "); a smaller --page or threshold makes smaller roots",
                                least, free);
     const std::uint64_t pool_budget = std::uint64_t(double(free - least) * config.stage3_pool_fraction);
-    const std::uint64_t pools = geometry_pool_bytes<Device>(src, pool_budget, p);
-    const std::uint64_t room = free > pools ? free - pools : 0;
+    std::uint64_t slots[3];
+    geometry_pool_split(src, pool_budget, p, slots);
+    PagingConfig pool_paging = config.paging;
+    pool_paging.eviction = EvictionPolicy::lru;  // pages stay from round to round
+    GeometryPools<Device> pools(arena, src, slots, p);
+    const std::uint64_t room = arena.free_bytes();
     // At most 2c - 1 nodes (8 words each), 3 index words and 3 vertices (9 words) a
     // triangle: reserved (not touched) so the segments never move while they grow.
     h.segments.reserve(28 * n);
@@ -310,8 +315,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       // 3a: the local geometry.
       TrafficCounts before = arena.traffic().total();
       auto start = std::chrono::steady_clock::now();
-      const RoundGeometry g = split_round_geometry(arena, scope, src, first_r, count_r, pool_budget, p,
-                                                   config.paging, stats.stage3a);
+      const RoundGeometry g = split_round_geometry(arena, scope, pools, first_r, count_r, pool_paging, stats.stage3a);
       s3a.seconds += detail::seconds_since(start);
       s3a.traffic += arena.traffic().total() - before;
       ++s3a.rounds;

@@ -182,6 +182,11 @@ class PagedArray {
   const PageTable<Device>& table() const { return table_; }
   /// The host storage.
   T* host() const { return host_; }
+  /// Keep the pages resident from one run to the next (a read-only array that several
+  /// runs gather from, with LRU eviction): a run then starts with the last one's pages
+  /// instead of an empty table. Off by default (§4: a run starts with a clear table).
+  /// Only for arrays no run writes and whose host data does not change between runs.
+  void keep_resident(bool on) { keep_resident_ = on; }
 
   /// The kernel-side view for the coming launch (with focus words in a focus round).
   PagedView<T> view() const {
@@ -199,8 +204,10 @@ class PagedArray {
   /// Start of a run: every page absent, every slot empty, table uploaded (§4 "Initially,
   /// we clear the page table").
   void begin_run(const std::string& label) {
-    table_.clear();
-    for (auto& s : stamps_) s = 0;
+    if (!keep_resident_) {
+      table_.clear();
+      for (auto& s : stamps_) s = 0;
+    }
     focus_ = false;
     table_.upload((label + "." + name_ + ".table").c_str());
   }
@@ -367,6 +374,7 @@ class PagedArray {
   DeviceSpan<T> pool_{};
   DeviceSpan<std::uint32_t> requester_{};
   bool focus_ = false;
+  bool keep_resident_ = false;
 };
 
 }  // namespace ooc
