@@ -200,20 +200,28 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     BuildStageFigures s = stage("stage1");
     const auto start = std::chrono::steady_clock::now();
     // The descriptor reserves every cell its levels may need; when that does not fit,
-    // stage 1 analyses fewer bits (stage 2 emits the levels it leaves).
+    // stage 1 analyses fewer bits (stage 2 emits the levels it leaves). The emission's
+    // need is known once the descriptor is filled: if that does not fit, one bit less.
     BlockDescriptorConfig descriptor;
     descriptor.root_bits = std::min(config.root_bits, morton_code_bits);
-    while (descriptor.root_bits > 0 && root_treelet_min_arena_bytes<Device>(n, descriptor) > arena.free_bytes())
+    while (descriptor.root_bits > 0 && block_descriptor_min_arena_bytes<Device>(n, descriptor) > arena.free_bytes())
       --descriptor.root_bits;
+    const TrafficCounts before = arena.traffic().total();
+    while (descriptor.root_bits > 0) {
+      try {
+        RootTreeletStats st;
+        treelet = emit_root_treelet(arena, codes.data(), n, descriptor, &st);
+        s.rounds += st.buckets + st.levels;
+        break;
+      } catch (const Stage1ArenaTooSmall&) {
+        --descriptor.root_bits;
+      }
+    }
+    s.traffic = arena.traffic().total() - before;
     stats.root_bits = descriptor.root_bits;
-    if (descriptor.root_bits > 0) {
-      RootTreeletStats st;
-      treelet = emit_root_treelet(arena, codes.data(), n, descriptor, &st);
-      s.traffic = st.traffic;
-      s.rounds = st.buckets + st.levels;
-    } else {
-      treelet.nodes.push_back(TreeletNode{0, n, codes[0], codes[n - 1], bvh_no_node, bvh_no_node});
-      treelet.leaves.push_back(0);
+    if (descriptor.root_bits == 0) {
+      treelet.nodes.assign(1, TreeletNode{0, n, codes[0], codes[n - 1], bvh_no_node, bvh_no_node});
+      treelet.leaves.assign(1, 0);
     }
     stats.stage1_nodes = treelet.nodes.size();
     s.seconds = detail::seconds_since(start);
