@@ -1,13 +1,16 @@
-// The in-core reference builder as the paper's single-threaded CPU baseline (Table 2),
-// beside Embree's rtcCommitScene at RTC_BUILD_QUALITY_LOW (its Morton builder) and MEDIUM
+// The out-of-core HLBVH build (§5) through arenas of everything, 1/4 and 1/16 of the
+// scene's bytes, beside the in-core reference builder as the paper's single-threaded CPU
+// baseline (Table 2) and Embree's rtcCommitScene at RTC_BUILD_QUALITY_LOW (its Morton builder) and MEDIUM
 // (binned SAH) on 2 threads, on the same procedural triangles (bunnies on shelves, about
-// 1M and 4M triangles). Rates as `tris` (triangles per second, shown as M/s); each row
+// 1M, 4M and 16M triangles). Rates as `tris` (triangles per second, shown as M/s); each row
 // also reports the SAH cost (issue 6 point 8: inner nodes and triangles cost 1, areas
 // relative to the root) of its tree:
 // ours directly, Embree's through the binary tree rtcBuildBVH builds at the same quality
 // (rtcCommitScene's own BVH is not exposed), converted to canonical form and refit, so
 // both are costed by one formula.
 //
+//   ooc_build            triangles -> the HLBVH layout through the arena (every stage);
+//                        h2d/d2h bytes a triangle, the structure's bytes a triangle
 //   reference_hierarchy  sorted codes and boxes -> tree (emission and refit only)
 //   reference_full       triangles -> boxes, codes, sort, tree (all serial)
 //   embree_commit        rtcCommitScene on a filled scene (buffer copies not timed)
@@ -20,6 +23,8 @@
 #include <utility>
 
 #include <ooc/bvh.hpp>
+#include <ooc/device.hpp>
+#include <ooc/memory.hpp>
 #include <ooc/scene.hpp>
 
 #include "embree_trees.hpp"
@@ -66,6 +71,44 @@ void set_counters(benchmark::State& state, std::uint64_t triangles, double sah) 
   state.counters["tris"] = benchmark::Counter(double(triangles), benchmark::Counter::kIsIterationInvariantRate);
   state.counters["triangles"] = double(triangles);
   state.counters["sah"] = sah;
+}
+
+// The out-of-core build at arena = scene bytes / range(1); 0 = "everything": 8x the scene's
+// bytes, which holds the scene, the sort and stages 1-2 in one piece (stage 3, ~370 arena
+// bytes a triangle a round, still goes in a few rounds). A small arena gets pages (and so large roots) small enough that
+// stage 3's round fits half of it.
+void BM_ooc_build(benchmark::State& state) {
+  using Device = ooc::CpuSimtDevice;
+  const ooc::Scene& scene = scene_of(state.range(0));
+  const std::uint64_t n = scene.triangle_count();
+  const std::int64_t fraction = state.range(1);
+  const std::uint64_t arena_bytes = fraction == 0 ? 8 * scene.bytes() : scene.bytes() / std::uint64_t(fraction);
+  ooc::HlbvhBuildConfig config;
+  ooc::GeometrySources src;
+  src.triangles = n;
+  src.vertices = scene.vertex_count();
+  while (config.page_elements > 256 &&
+         ooc::stage3_min_arena_bytes<Device>(src, config.page_elements, config.page_elements) > arena_bytes / 2)
+    config.page_elements /= 2;
+  Device device;
+  ooc::DeviceArena<Device> arena(device, arena_bytes);
+  ooc::HlbvhBuildStats stats;
+  ooc::Hlbvh h;
+  for (auto _ : state) {
+    h = ooc::Hlbvh{};
+    h = ooc::build_hlbvh(arena, scene, config, &stats);
+    benchmark::DoNotOptimize(h.segments.data());
+  }
+  const ooc::TrafficCounts traffic = stats.traffic();
+  set_counters(state, n, ooc::sah_cost(ooc::hlbvh_canonical_tree(h)));
+  state.counters["page"] = config.page_elements;
+  state.counters["h2d_per_tri"] = double(traffic.to_device.bytes) / double(n);
+  state.counters["h2d_x_scene"] = double(traffic.to_device.bytes) / double(scene.bytes());
+  state.counters["d2h_per_tri"] = double(traffic.to_host.bytes) / double(n);
+  state.counters["bytes_per_tri"] = double(h.structure_bytes()) / double(n);
+  state.counters["arena_MiB"] = double(arena_bytes) / double(1 << 20);
+  state.counters["peak_arena_MiB"] = double(stats.peak_arena_bytes) / double(1 << 20);
+  for (const ooc::BuildStageFigures& s : stats.stages) state.counters[s.name + "_ms"] = s.seconds * 1e3;
 }
 
 void BM_reference_hierarchy(benchmark::State& state) {
@@ -117,9 +160,14 @@ void BM_embree_commit_medium(benchmark::State& state) { BM_embree_commit(state, 
 
 }  // namespace
 
+BENCHMARK(BM_ooc_build)
+    ->ArgNames({"Mtris", "arena_fraction"})
+    ->ArgsProduct({{1, 4, 16}, {0, 4, 16}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 BENCHMARK(BM_reference_hierarchy)->ArgName("Mtris")->Arg(1)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(BM_reference_full)->ArgName("Mtris")->Arg(1)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(BM_embree_commit_low)->ArgName("Mtris")->Arg(1)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();
-BENCHMARK(BM_embree_commit_medium)->ArgName("Mtris")->Arg(1)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_reference_full)->ArgName("Mtris")->Arg(1)->Arg(4)->Arg(16)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_embree_commit_low)->ArgName("Mtris")->Arg(1)->Arg(4)->Arg(16)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_embree_commit_medium)->ArgName("Mtris")->Arg(1)->Arg(4)->Arg(16)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK_MAIN();
