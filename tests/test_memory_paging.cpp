@@ -529,3 +529,45 @@ TEST_CASE("multiple arrays divide the arena by weights") {
   CHECK_THROWS_AS(PA(arena, host.data(), host.size(), 1u << 20, 1u << 30, "big"), ooc::ArenaOverflow);
   CHECK(arena.used() == 0);
 }
+
+TEST_CASE("keep_resident: a second run over the same pages uploads none, a run over new pages only those") {
+  auto device = ooc_test::make_device();
+  GatherSetup s;
+  s.threads = 64;
+  const auto src = make_src(s.src_size);
+  std::vector<std::uint32_t> idx(s.threads), out(s.threads);
+  auto fill_idx = [&](std::uint32_t first_page) {
+    for (std::uint64_t i = 0; i < s.threads; ++i) idx[i] = std::uint32_t((first_page + i % 4) * s.src_page + i);
+  };
+  Arena arena(device, 1u << 20);
+  auto host_src = src;
+  ooc::PagedArray<std::uint32_t, Device> a_src(arena, host_src.data(), host_src.size(), 8, s.src_page, "src");
+  a_src.keep_resident(true);
+  ooc::PagingConfig config;
+  config.eviction = ooc::EvictionPolicy::lru;
+  ooc::RoundDriver<Device> driver(arena, config);
+  auto run = [&]() {
+    ooc::PagedArray<std::uint32_t, Device> a_idx(arena, idx.data(), idx.size(), 1, s.small_page, "idx");
+    ooc::PagedArray<std::uint32_t, Device> a_out(arena, out.data(), out.size(), 1, s.small_page, "out");
+    const ooc::PagingStats st = driver.run(
+        "gather", s.threads,
+        [&](const ooc::PagingRound& round) {
+          device.launch(round.label, ooc::blocks_for(s.threads, PagedGather::block_threads),
+                        PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, s.threads});
+        },
+        a_src, a_idx, a_out);
+    for (std::uint64_t i = 0; i < s.threads; ++i) CHECK(out[i] == 3 * src[idx[i]] + 1);
+    return st;
+  };
+  fill_idx(10);
+  const std::uint64_t first = run().pages_uploaded;
+  const std::uint64_t again = run().pages_uploaded;  // same src pages: only idx and out come up
+  fill_idx(12);                                      // pages 12..15: 12 and 13 still resident
+  const std::uint64_t shifted = run().pages_uploaded;
+  CHECK(first == 4 + 2 * (s.threads / s.small_page));
+  CHECK(again == 2 * (s.threads / s.small_page));
+  CHECK(shifted == 2 + 2 * (s.threads / s.small_page));
+  // Without it, every run starts empty.
+  a_src.keep_resident(false);
+  CHECK(run().pages_uploaded == 4 + 2 * (s.threads / s.small_page));
+}
