@@ -218,3 +218,31 @@ TEST_CASE("hlbvh build: an arena below the minimum names the minimum, and the mi
   CAPTURE(hi);
   CHECK(layout_difference(build(device, scene, hi, config), o.layout) == "");
 }
+
+TEST_CASE("hlbvh build: local indices are 16-bit where a treelet's vertices allow, 32-bit beyond") {
+  Device device = ooc_test::make_device();
+  // A soup has three vertices a triangle: 30,000 triangles in one treelet need 90,000.
+  const ooc::Scene scene = ooc::make_procedural_scene("builtin:soup:triangles=30000");
+  for (std::uint64_t threshold : {std::uint64_t(1) << 20, std::uint64_t(4096)}) {
+    CAPTURE(threshold);
+    const Oracle o = oracle(scene, 1, threshold);
+    ooc::HlbvhBuildConfig config;
+    config.large_root_threshold = threshold;
+    const ooc::Hlbvh h = build(device, scene, 64ull << 20, config);
+    CHECK(layout_difference(h, o.layout) == "");
+    for (const ooc::TreeletSegment& s : h.treelets) CHECK(s.index_bytes == (s.vertex_count > 65536 ? 4u : 2u));
+    CHECK(h.treelets.front().index_bytes == (threshold > 30000 ? 4u : 2u));
+    CHECK(ooc::same_tree(ooc::hlbvh_canonical_tree(h), o.tree));
+    bool corners = true;  // the local geometry gives the scene's corners, at either width
+    for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+      const ooc::TreeletView v = h.treelet(k);
+      for (std::uint32_t t = 0; t < v.triangle_count; ++t)
+        for (std::uint32_t c = 0; c < 3; ++c) {
+          const ooc::Vec3f a = v.corner(t, c);
+          const ooc::Vec3f e = scene.view().corner(h.triangle_ids[h.treelets[k].first_primitive + t], c);
+          corners = corners && a.x == e.x && a.y == e.y && a.z == e.z;
+        }
+    }
+    CHECK(corners);
+  }
+}

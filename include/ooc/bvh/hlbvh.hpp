@@ -11,7 +11,7 @@
 /// treelet k covers the sorted primitives after treelet k - 1; each treelet's nodes in
 /// BFS order, the root first, children adjacent; its triangles in sorted order; its
 /// vertices in the order their first use in the sorted (node, vertex) keys gives, i.e. by
-/// ascending scene vertex id. The layout is a function of the tree and the large-root
+/// ascending scene vertex id; its local indices 16-bit when its vertices allow. The layout is a function of the tree and the large-root
 /// threshold alone, so equal inputs give equal bytes, whatever arena, thread count or
 /// request order built them.
 #pragma once
@@ -47,20 +47,33 @@ struct NodeLink {
 };
 static_assert(sizeof(NodeLink) == 8 && sizeof(Aabb) == 24, "32-byte nodes (§7)");
 
+/// Width of a treelet's local indices: 2 bytes when its vertices fit 16-bit indices (a
+/// large root of up to 21,845 triangles always does), else 4. Only what the treelet needs.
+OOC_HD inline std::uint32_t treelet_index_bytes(std::uint64_t vertex_count) { return vertex_count <= 65536 ? 2 : 4; }
+
+/// Words of `triangles` triangles' local indices at `index_bytes` an index (a 16-bit
+/// buffer of odd length ends with a zero half word).
+OOC_HD inline std::uint64_t treelet_index_words(std::uint64_t triangles, std::uint32_t index_bytes) {
+  return (3 * triangles * index_bytes + 3) / 4;
+}
+
 /// Where a treelet lives in `Hlbvh::segments` and what it holds. The segment is
-/// `words` 32-bit words from `offset`: boxes (6 words a node), links (2 a node), local
-/// indices (3 a triangle, into the segment's vertices), vertices (3 floats each).
+/// `words()` 32-bit words from `offset`: boxes (6 words a node), links (2 a node), local
+/// indices (3 a triangle, 16- or 32-bit, into the segment's vertices), vertices (3 floats
+/// each).
 struct TreeletSegment {
   std::uint64_t offset = 0;          ///< First word of the segment in `Hlbvh::segments`.
   std::uint64_t first_primitive = 0;  ///< Sorted position of its first triangle.
   std::uint32_t node_count = 0;       ///< Treelet nodes (at most 2 triangles - 1).
   std::uint32_t triangle_count = 0;   ///< Triangles (the large root's primitive count).
   std::uint32_t vertex_count = 0;     ///< Distinct vertices its triangles use.
-  std::uint32_t reserved = 0;         ///< Zero (keeps the record 32 bytes).
+  std::uint32_t index_bytes = 4;      ///< 2 or 4: `treelet_index_bytes(vertex_count)`.
 
+  /// Words of the local indices.
+  OOC_HD std::uint64_t index_words() const { return treelet_index_words(triangle_count, index_bytes); }
   /// Words of the segment.
   OOC_HD std::uint64_t words() const {
-    return 8 * std::uint64_t(node_count) + 3 * std::uint64_t(triangle_count) + 3 * std::uint64_t(vertex_count);
+    return 8 * std::uint64_t(node_count) + index_words() + 3 * std::uint64_t(vertex_count);
   }
   /// Bytes of the segment.
   OOC_HD std::uint64_t bytes() const { return 4 * words(); }
@@ -71,14 +84,21 @@ struct TreeletSegment {
 struct TreeletView {
   const Aabb* boxes;              ///< node_count boxes, BFS order, the root first.
   const NodeLink* links;          ///< node_count links (children and leaves local to the treelet).
-  const std::uint32_t* indices;   ///< 3 local vertex indices a triangle.
+  const void* indices;            ///< 3 local vertex indices a triangle, `index_bytes` each.
   const Vec3f* vertices;          ///< The treelet's vertices.
   std::uint32_t node_count;       ///< Nodes.
   std::uint32_t triangle_count;   ///< Triangles.
   std::uint32_t vertex_count;     ///< Vertices.
+  std::uint32_t index_bytes;      ///< 2 or 4.
 
+  /// Local vertex index of corner `c` of local triangle `t`.
+  OOC_HD std::uint32_t index(std::uint32_t t, std::uint32_t c) const {
+    const std::uint64_t k = 3 * std::uint64_t(t) + c;
+    return index_bytes == 2 ? std::uint32_t(static_cast<const std::uint16_t*>(indices)[k])
+                            : static_cast<const std::uint32_t*>(indices)[k];
+  }
   /// Corner `c` of local triangle `t`.
-  OOC_HD Vec3f corner(std::uint32_t t, std::uint32_t c) const { return vertices[indices[3 * t + c]]; }
+  OOC_HD Vec3f corner(std::uint32_t t, std::uint32_t c) const { return vertices[index(t, c)]; }
 };
 
 /// The views of a segment whose first word is at `base`.
@@ -86,11 +106,13 @@ OOC_HD inline TreeletView treelet_view(const std::uint32_t* base, const TreeletS
   TreeletView v;
   v.boxes = reinterpret_cast<const Aabb*>(base);
   v.links = reinterpret_cast<const NodeLink*>(base + 6 * std::uint64_t(s.node_count));
-  v.indices = base + 8 * std::uint64_t(s.node_count);
-  v.vertices = reinterpret_cast<const Vec3f*>(v.indices + 3 * std::uint64_t(s.triangle_count));
+  const std::uint32_t* index_words = base + 8 * std::uint64_t(s.node_count);
+  v.indices = index_words;
+  v.vertices = reinterpret_cast<const Vec3f*>(index_words + s.index_words());
   v.node_count = s.node_count;
   v.triangle_count = s.triangle_count;
   v.vertex_count = s.vertex_count;
+  v.index_bytes = s.index_bytes;
   return v;
 }
 

@@ -351,6 +351,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
         seg.node_count = node_count[j];
         seg.triangle_count = count_r[j];
         seg.vertex_count = g.host_vertex_base[j + 1] - g.host_vertex_base[j];
+        seg.index_bytes = treelet_index_bytes(seg.vertex_count);
         seg.offset = h.segments.size() + words;
         segment_offset[j] = words;
         words += seg.words();

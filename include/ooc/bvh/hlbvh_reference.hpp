@@ -98,13 +98,20 @@ inline Hlbvh layout_hlbvh(const BvhTree& tree, const TriangleView& view, const s
       local[corners[i].second] = std::uint32_t(vertices.size() - 1);
     }
     s.vertex_count = std::uint32_t(vertices.size());
+    s.index_bytes = treelet_index_bytes(s.vertex_count);
     // The segment: boxes, links, indices, vertices.
-    h.segments.resize(s.offset + s.words());
+    h.segments.resize(s.offset + s.words(), 0u);
     std::uint32_t* out = h.segments.data() + s.offset;
     for (std::uint32_t j = 0; j < s.node_count; ++j) std::memcpy(out + 6 * std::uint64_t(j), &nodes[bfs[j]].box, 24);
     std::memcpy(out + 6 * std::uint64_t(s.node_count), links.data(), 8 * std::uint64_t(s.node_count));
-    std::memcpy(out + 8 * std::uint64_t(s.node_count), local.data(), 4 * local.size());
-    std::memcpy(out + 8 * std::uint64_t(s.node_count) + local.size(), vertices.data(), 12 * vertices.size());
+    std::uint32_t* index_out = out + 8 * std::uint64_t(s.node_count);
+    if (s.index_bytes == 2) {
+      std::vector<std::uint16_t> narrow(local.begin(), local.end());
+      std::memcpy(index_out, narrow.data(), 2 * narrow.size());
+    } else {
+      std::memcpy(index_out, local.data(), 4 * local.size());
+    }
+    std::memcpy(index_out + s.index_words(), vertices.data(), 12 * vertices.size());
     h.treelets.push_back(s);
   }
   return h;

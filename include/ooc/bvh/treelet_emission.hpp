@@ -170,14 +170,23 @@ struct RefitTreeletsKernel {
     Aabb* boxes = reinterpret_cast<Aabb*>(base);
     std::uint32_t* link_words = base + 6 * nodes;
     std::uint32_t* index_words = link_words + 2 * nodes;
-    std::uint32_t* vertex_words = index_words + 3 * tris;
+    const std::uint32_t index_bytes = treelet_index_bytes(verts);
+    std::uint32_t* vertex_words = index_words + treelet_index_words(tris, index_bytes);
     const NodeLink* ln = links + room;
     const std::uint32_t* indices = local_indices + 3 * slot0;
     const Vec3f* vertices = local_vertices + v0;
     block.phase([&](std::uint32_t t) {
       const std::uint32_t* src_links = reinterpret_cast<const std::uint32_t*>(ln);
       for (std::uint64_t w = t; w < 2 * nodes; w += block_threads) link_words[w] = src_links[w];
-      for (std::uint64_t w = t; w < 3 * tris; w += block_threads) index_words[w] = indices[w];
+      if (index_bytes == 4) {
+        for (std::uint64_t w = t; w < 3 * tris; w += block_threads) index_words[w] = indices[w];
+      } else {
+        // Two 16-bit indices a word, the first in the low half (little-endian, as the
+        // tracer's 16-bit view reads them); an odd count ends with a zero half.
+        const std::uint64_t corners = 3 * tris;
+        for (std::uint64_t w = t; 2 * w < corners; w += block_threads)
+          index_words[w] = (indices[2 * w] & 0xFFFFu) | (2 * w + 1 < corners ? indices[2 * w + 1] << 16 : 0u);
+      }
       const std::uint32_t* src_vertices = reinterpret_cast<const std::uint32_t*>(vertices);
       for (std::uint64_t w = t; w < 3 * verts; w += block_threads) vertex_words[w] = src_vertices[w];
     });
