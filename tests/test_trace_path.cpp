@@ -614,7 +614,7 @@ TEST_CASE("images are written as PNG and PFM and read back; checksums and non-fi
   copy.rgb[17] = ooc::bits_float(ooc::float_bits(copy.rgb[17]) ^ 1u);
   CHECK(ooc::image_checksum(copy) != ooc::image_checksum(img));
   ooc::Image flat(15, 1);
-  flat.rgb = img.rgb;
+  std::copy(img.rgb.begin(), img.rgb.end(), flat.rgb.begin());  // same 45 values, another shape
   CHECK(ooc::image_checksum(flat) != ooc::image_checksum(img));
   CHECK(ooc::nonfinite_pixel_count(img) == 0);
   copy.at(1, 1, 2) = std::nanf("");
