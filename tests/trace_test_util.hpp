@@ -111,6 +111,29 @@ inline std::vector<ooc::Ray> random_rays(const ooc::Aabb& bounds, std::uint64_t 
   return rays;
 }
 
+/// `n` rays from points of `bounds` grown by half its size each side: odd rays toward a
+/// random point of a random triangle of `view`, away from its edges (hits even where
+/// triangles are tiny; a target on a free edge would make hit and miss both right), even
+/// rays toward a random point of `bounds`.
+inline std::vector<ooc::Ray> scene_rays(const ooc::TriangleView& view, const ooc::Aabb& bounds, std::uint64_t n,
+                                        std::uint64_t seed) {
+  std::vector<ooc::Ray> rays = random_rays(bounds, n, seed);
+  std::mt19937_64 rng(seed ^ 0x5bd1e995u);
+  std::uniform_real_distribution<float> u01(0.0f, 1.0f);
+  for (std::uint64_t i = 1; i < n; i += 2) {
+    const std::uint64_t tri = rng() % view.triangle_count;
+    float u = u01(rng), v = u01(rng);
+    if (u + v > 1.0f) u = 1.0f - u, v = 1.0f - v;
+    u = 0.05f + 0.85f * u, v = 0.05f + 0.85f * v;  // weights in [0.05, 0.9]
+    const ooc::Vec3f a = view.corner(tri, 0), b = view.corner(tri, 1), c = view.corner(tri, 2);
+    const float w = 1.0f - u - v;
+    const ooc::Vec3f t{w * a.x + u * b.x + v * c.x, w * a.y + u * b.y + v * c.y, w * a.z + u * b.z + v * c.z};
+    const ooc::Vec3f o = rays[i].origin;
+    rays[i].direction = {t.x - o.x, t.y - o.y, t.z - o.z};
+  }
+  return rays;
+}
+
 /// The closest hit over every triangle of `h` by brute force, with the same test and the
 /// same tie-break as the tracer (smallest t, then smallest sorted position): the oracle
 /// that a traversal culls no triangle it should have tested.

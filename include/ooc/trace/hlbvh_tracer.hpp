@@ -1,0 +1,285 @@
+/// \file
+/// The out-of-core closest-hit traversal of §6 on a device: the top nodes (boxes and
+/// links) uploaded once and resident for the tracer's life; every treelet a segment of a
+/// `SegmentTable` paged into fixed slots from a byte budget; two stacks per ray, the top
+/// stack kept in device memory across rounds and the treelet stack local to the kernel.
+///
+/// A trace runs in rounds. Each round one kernel launch continues every active ray from
+/// its top stack (traverse.hpp); a ray that reaches a large root whose treelet is not in
+/// a slot pushes the large root back on its top stack, raises the treelet's request bit
+/// and stops for this round, still active. Between rounds the host serves the requests
+/// that fit (segment_table.hpp: ascending treelet id, clock eviction), one copy a segment,
+/// and updates the table. Every active ray ends a round with a request raised, so a round
+/// that raises none ends the batch: every top stack is empty. Each round with requests
+/// serves at least one, whose rays advance, so rounds are bounded; `max_rounds` is a last
+/// resort. Hits are bit-identical for any budget, slot order, thread count and request
+/// order: the closest hit is the minimum of (t, sorted position) over the triangles hit.
+///
+/// Rays go to the device in batches that fit the arena beside the tracer's resident data
+/// (`TracerConfig::max_batch_rays` at most): a ray, its best hit (32 bytes each), its top
+/// stack (4 bytes an entry, the top depth + 1 entries) and its stack size. Hits come back
+/// with the sorted position mapped to the scene triangle id on the host (`triangle_ids`
+/// is not needed on the device).
+#pragma once
+
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+
+#include "ooc/bvh/hlbvh.hpp"
+#include "ooc/config.hpp"
+#include "ooc/device/kernel.hpp"
+#include "ooc/memory/arena.hpp"
+#include "ooc/memory/size.hpp"
+#include "ooc/memory/traffic.hpp"
+#include "ooc/trace/intersect.hpp"
+#include "ooc/trace/ray.hpp"
+#include "ooc/trace/segment_table.hpp"
+#include "ooc/trace/traverse.hpp"
+
+namespace ooc {
+
+/// Options of the out-of-core tracer.
+struct TracerConfig {
+  /// Arena bytes for treelet slots (§6's segment pool). 0: a slot for every treelet (in-core).
+  /// At least the largest segment (rounded to 256 bytes), else TraceError.
+  std::uint64_t segment_budget_bytes = 0;
+  TriangleTest triangle_test = TriangleTest::watertight;  ///< Ray/triangle test (watertight by default).
+  std::uint64_t max_rounds = 1u << 20;                    ///< Last-resort cap on rounds of one batch.
+  std::uint64_t max_batch_rays = 1u << 20;                ///< Most rays on the device at once.
+  /// When every treelet has a slot, upload them all before the first round (one round a
+  /// batch instead of one per treelet a ray meets in turn).
+  bool preload_when_fits = true;
+};
+
+/// What one `trace` call did.
+struct TraceStats {
+  std::uint64_t rays = 0;              ///< Rays traced.
+  std::uint64_t batches = 0;           ///< Ray batches.
+  std::uint64_t rounds = 0;            ///< Traversal launches, over all batches.
+  std::uint64_t requests = 0;          ///< Treelet requests raised (a treelet counts once a round).
+  std::uint64_t segment_uploads = 0;   ///< Segments copied to the device.
+  std::uint64_t segment_bytes_up = 0;  ///< Their bytes.
+  std::uint64_t bytes_up = 0;          ///< Every byte host -> device (rays, tables, segments).
+  std::uint64_t bytes_down = 0;        ///< Every byte device -> host (tables, hits).
+  std::uint64_t resident_bytes = 0;    ///< Device bytes the tracer holds for its life (top nodes, table, slots).
+  std::uint64_t batch_bytes = 0;       ///< Device bytes of one batch's ray buffers.
+  std::uint64_t slots = 0;             ///< Treelet slots.
+};
+
+namespace detail {
+
+/// Starts every ray of a batch: the root on its top stack, a miss as its best hit.
+struct TraceInitKernel {
+  static constexpr std::uint32_t block_threads = 256;
+  const Ray* rays;
+  Hit* best;
+  std::uint32_t* stack_size;
+  std::uint32_t* stacks;
+  std::uint32_t stack_stride;
+  std::uint32_t root_count;  // 1, or 0 for an empty hierarchy
+  std::uint64_t n;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t i = block.global_thread(t);
+      if (i >= n) return;
+      best[i] = miss_hit(rays[i].tmax);
+      stack_size[i] = root_count;
+      stacks[i * stack_stride] = 0;
+    });
+  }
+};
+
+/// One round: continues every active ray from its top stack until done or suspended.
+template <TriangleTest Test>
+struct TraceRoundKernel {
+  static constexpr std::uint32_t block_threads = 64;
+  const Aabb* top_boxes;
+  const NodeLink* top_links;
+  SegmentTableView segments;
+  const Ray* rays;
+  Hit* best;
+  std::uint32_t* stack_size;
+  std::uint32_t* stacks;
+  std::uint32_t stack_stride;
+  std::uint64_t n;
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t i = block.global_thread(t);
+      if (i >= n) return;
+      std::uint32_t sp = stack_size[i];
+      if (sp == 0) return;
+      // The top stack comes from device memory; its boxes are tested again when popped.
+      std::uint32_t stack[max_traversal_stack];
+      float stack_t[max_traversal_stack];
+      std::uint32_t* saved = stacks + i * stack_stride;
+      for (std::uint32_t s = 0; s < sp; ++s) {
+        stack[s] = saved[s];
+        stack_t[s] = untested_entry;
+      }
+      const Ray ray = rays[i];
+      Hit hit = best[i];
+      const RayPrecomputed r = precompute_ray(ray);
+      const SegmentTableView& table = segments;
+      // Done (sp == 0) or suspended on a missing treelet (its request raised).
+      traverse_top<Test>(
+          top_boxes, top_links, stack, stack_t, sp, r, ray.tmin, hit,
+          [&](std::uint32_t k, TreeletView& view, std::uint32_t& first) { return table.find(block, k, view, first); });
+      best[i] = hit;
+      stack_size[i] = sp;
+      for (std::uint32_t s = 0; s < sp; ++s) saved[s] = stack[s];
+    });
+  }
+};
+
+}  // namespace detail
+
+/// The out-of-core tracer over one Hlbvh on one arena (see the file comment). The
+/// hierarchy must outlive the tracer; its resident data stays on the arena until then.
+template <class Device>
+class HlbvhTracer {
+ public:
+  /// Uploads the top nodes and the segment descriptors, takes the slots of
+  /// `config.segment_budget_bytes`; throws TraceError (a budget below one slot: the message
+  /// names the least), ArenaOverflow, or std::length_error (a hierarchy too deep).
+  HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
+      : arena_(arena), h_(h), config_(config), depths_(checked_depths(h)),
+        table_(arena, h, config.segment_budget_bytes == 0 ? everything_bytes(h) : config.segment_budget_bytes) {
+    top_boxes_ = arena_.template allocate<Aabb>(h.top_boxes.size(), "trace.top_boxes");
+    try {
+      top_links_ = arena_.template allocate<NodeLink>(h.top_links.size(), "trace.top_links");
+    } catch (...) {
+      arena_.free(top_boxes_);
+      throw;
+    }
+    arena_.upload(top_boxes_, h.top_boxes.data(), "trace.top_nodes");
+    arena_.upload(top_links_, h.top_links.data(), "trace.top_nodes");
+    if (config_.preload_when_fits) table_.preload_if_all_fit();
+  }
+  HlbvhTracer(const HlbvhTracer&) = delete;
+  HlbvhTracer& operator=(const HlbvhTracer&) = delete;
+  /// Returns the top nodes to the arena (the table returns its own).
+  ~HlbvhTracer() {
+    arena_.free(top_links_);
+    arena_.free(top_boxes_);
+  }
+
+  /// The options.
+  const TracerConfig& config() const { return config_; }
+  /// The segment table (slots, residency).
+  const SegmentTable<Device>& segment_table() const { return table_; }
+  /// Device bytes held for the tracer's life: top nodes, segment descriptors, table, slots.
+  std::uint64_t resident_bytes() const {
+    return DeviceArena<Device>::template footprint<Aabb>(top_boxes_.size) +
+           DeviceArena<Device>::template footprint<NodeLink>(top_links_.size) + table_.device_bytes();
+  }
+  /// Device bytes one ray's buffers take in a batch.
+  std::uint64_t bytes_per_ray() const {
+    return sizeof(Ray) + sizeof(Hit) + 4 + 4 * std::uint64_t(top_stack_entries(depths_));
+  }
+  /// Segment budget that gives every treelet a slot (what `segment_budget_bytes = 0` takes).
+  static std::uint64_t everything_bytes(const Hlbvh& h) {
+    return SegmentTable<Device>::slot_bytes(h) * std::uint64_t(h.treelets.size());
+  }
+
+  /// Closest hits of `rays[0, n)` into `hits[0, n)` (host arrays), in batches; `stats`
+  /// (optional) gets this call's figures. Treelets stay resident from call to call.
+  void trace(const Ray* rays, Hit* hits, std::uint64_t n, TraceStats* stats = nullptr) {
+    TraceStats s;
+    s.rays = n;
+    s.slots = table_.slots();
+    s.resident_bytes = resident_bytes();
+    const TrafficCounts before = arena_.traffic().total();
+    const std::uint64_t batch = batch_rays(n);
+    const std::uint32_t stride = top_stack_entries(depths_);
+    Device& device = arena_.device();
+    for (std::uint64_t start = 0; start < n; start += batch) {
+      const std::uint64_t m = n - start < batch ? n - start : batch;
+      ArenaScope<Device> scope(arena_);
+      DeviceSpan<Ray> d_rays = scope.template allocate<Ray>(m, "trace.rays");
+      DeviceSpan<Hit> d_best = scope.template allocate<Hit>(m, "trace.hits");
+      DeviceSpan<std::uint32_t> d_size = scope.template allocate<std::uint32_t>(m, "trace.top_stack_size");
+      DeviceSpan<std::uint32_t> d_stacks = scope.template allocate<std::uint32_t>(m * stride, "trace.top_stacks");
+      s.batch_bytes = d_rays.bytes() + d_best.bytes() + d_size.bytes() + d_stacks.bytes();
+      ++s.batches;
+      arena_.upload(d_rays, rays + start, "trace.rays");
+      device.launch("trace.init", blocks_for(m, detail::TraceInitKernel::block_threads),
+                    detail::TraceInitKernel{d_rays.data, d_best.data, d_size.data, d_stacks.data, stride,
+                                            h_.top_links.empty() ? 0u : 1u, m});
+      for (std::uint64_t round = 0;; ++round) {
+        if (round >= config_.max_rounds)
+          throw TraceError("ooc: trace: batch of " + std::to_string(m) + " rays stopped after " +
+                           std::to_string(round) + " rounds (max_rounds) with requests still open");
+        launch_round(d_rays, d_best, d_size, d_stacks, stride, m);
+        ++s.rounds;
+        const SegmentServe served = table_.serve();
+        s.requests += served.requests;
+        s.segment_uploads += served.served;
+        s.segment_bytes_up += served.bytes;
+        if (served.requests == 0) break;
+        OOC_ASSERT(served.served > 0);  // at least one slot: every round with requests advances
+      }
+      arena_.download(hits + start, d_best, "trace.hits");
+    }
+    // Sorted positions to scene triangle ids.
+    for (std::uint64_t i = 0; i < n; ++i)
+      if (hits[i].triangle != no_hit) hits[i].triangle = h_.triangle_ids[hits[i].triangle];
+    const TrafficCounts moved = arena_.traffic().total() - before;
+    s.bytes_up = moved.to_device.bytes;
+    s.bytes_down = moved.to_host.bytes;
+    if (stats != nullptr) *stats = s;
+  }
+
+ private:
+  static HlbvhDepths checked_depths(const Hlbvh& h) {
+    if (h.primitive_count >= no_hit)
+      throw TraceError("ooc: trace: " + std::to_string(h.primitive_count) +
+                       " triangles exceed the 32-bit sorted positions of the traversal");
+    const HlbvhDepths d = hlbvh_depths(h);
+    check_stack_depths(d);
+    return d;
+  }
+
+  /// Rays of one batch: as many as fit the arena's largest free block (4 buffers, each
+  /// rounded up to the alignment), at most `max_batch_rays`.
+  std::uint64_t batch_rays(std::uint64_t n) const {
+    const std::uint64_t slack = 4 * DeviceArena<Device>::alignment;
+    const std::uint64_t largest = arena_.largest_free_block();
+    const std::uint64_t fit = largest > slack ? (largest - slack) / bytes_per_ray() : 0;
+    std::uint64_t batch = n < config_.max_batch_rays ? n : config_.max_batch_rays;
+    batch = batch < fit ? batch : fit;
+    if (n > 0 && batch == 0)
+      throw TraceError("ooc: trace: the arena has " + std::to_string(largest) +
+                       " bytes in its largest free block beside the tracer's resident data; one ray needs " +
+                       std::to_string(bytes_per_ray() + slack) + " bytes");
+    return batch > 0 ? batch : 1;
+  }
+
+  void launch_round(DeviceSpan<Ray> rays, DeviceSpan<Hit> best, DeviceSpan<std::uint32_t> size,
+                    DeviceSpan<std::uint32_t> stacks, std::uint32_t stride, std::uint64_t m) {
+    Device& device = arena_.device();
+    if (config_.triangle_test == TriangleTest::watertight) {
+      using K = detail::TraceRoundKernel<TriangleTest::watertight>;
+      device.launch("trace.round", blocks_for(m, K::block_threads),
+                    K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
+                      stride, m});
+    } else {
+      using K = detail::TraceRoundKernel<TriangleTest::fast>;
+      device.launch("trace.round", blocks_for(m, K::block_threads),
+                    K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
+                      stride, m});
+    }
+  }
+
+  DeviceArena<Device>& arena_;
+  const Hlbvh& h_;
+  TracerConfig config_;
+  HlbvhDepths depths_;
+  SegmentTable<Device> table_;
+  DeviceSpan<Aabb> top_boxes_{};
+  DeviceSpan<NodeLink> top_links_{};
+};
+
+}  // namespace ooc

@@ -1,0 +1,265 @@
+/// \file
+/// Closest-hit traversal of one ray through the HLBVH layout (bvh/hlbvh.hpp), the per-ray
+/// code that the out-of-core tracer's kernel (hlbvh_tracer.hpp) and the plain host
+/// in-core tracer (`HlbvhInCore`, `trace_hlbvh_in_core`) share, so both give the same bits.
+///
+/// Two stacks per ray (§6): one over the top nodes, one inside a treelet. Traversal is
+/// ordered (both children's boxes tested, the nearer visited first, the farther pushed
+/// with its entry distance and skipped on pop when a closer hit has been found since).
+/// When the top traversal reaches a large root, a `Resolve` callback says whether its
+/// treelet is at hand: if it is, the ray walks the treelet; if not, the large root goes
+/// back on the top stack and the ray suspends (the caller keeps the stack for the next
+/// round).
+///
+/// Closest hit with a deterministic tie-break: a triangle replaces the best hit when its t
+/// is smaller, or equal with a smaller sorted position. Boxes are culled only when their
+/// entry distance exceeds the best t by more than rounding (`tie_slack`), so the result is
+/// the minimum of (t, sorted position) over every triangle the ray hits in [tmin, tmax]:
+/// the same for any visiting order, any suspension pattern and any slot layout. (The
+/// visiting order is the same anyway: a suspended ray resumes exactly where it stopped.)
+#pragma once
+
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "ooc/bvh/hlbvh.hpp"
+#include "ooc/config.hpp"
+#include "ooc/trace/intersect.hpp"
+#include "ooc/trace/ray.hpp"
+
+namespace ooc {
+
+/// Entries of each per-ray stack array in a kernel (top and treelet): a hierarchy deeper
+/// than this is refused by the tracers' constructors (`check_stack_depths`).
+inline constexpr std::uint32_t max_traversal_stack = 128;
+
+/// Entry distance of a stack entry whose box has not been tested yet (tested when popped).
+inline constexpr float untested_entry = -__builtin_huge_valf();
+
+/// Depths of a hierarchy's two trees, in edges from their roots.
+struct HlbvhDepths {
+  std::uint32_t top = 0;      ///< Deepest top node (0: the root alone).
+  std::uint32_t treelet = 0;  ///< Deepest node of any treelet, from the treelet's root.
+};
+
+/// The depths of `h`'s top tree and treelets (a BFS over each, links as the layout gives).
+inline HlbvhDepths hlbvh_depths(const Hlbvh& h) {
+  HlbvhDepths d;
+  auto walk = [](const NodeLink* links, std::uint64_t count) {
+    std::vector<std::uint32_t> depth(count, 0);
+    std::uint32_t deepest = 0;
+    for (std::uint64_t i = 0; i < count; ++i) {  // BFS order: parents before children
+      deepest = depth[i] > deepest ? depth[i] : deepest;
+      if (links[i].is_inner() && std::uint64_t(links[i].index) + 1 < count)
+        depth[links[i].index] = depth[links[i].index + 1] = depth[i] + 1;
+    }
+    return deepest;
+  };
+  d.top = walk(h.top_links.data(), h.top_links.size());
+  for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+    const std::uint32_t t = walk(h.treelet(k).links, h.treelets[k].node_count);
+    d.treelet = t > d.treelet ? t : d.treelet;
+  }
+  return d;
+}
+
+/// Top-stack entries a suspended ray may hold: one per level descended, plus the large
+/// root pushed back.
+inline std::uint32_t top_stack_entries(const HlbvhDepths& d) { return d.top + 1; }
+
+/// Throws std::length_error when `h` is too deep for the kernels' fixed stacks.
+inline void check_stack_depths(const HlbvhDepths& d) {
+  if (top_stack_entries(d) > max_traversal_stack || d.treelet > max_traversal_stack)
+    throw std::length_error("ooc: trace: the hierarchy is too deep for the traversal stacks (top depth " +
+                            std::to_string(d.top) + ", treelet depth " + std::to_string(d.treelet) + ", at most " +
+                            std::to_string(max_traversal_stack - 1) + ")");
+}
+
+/// Boxes are culled beyond the best t times this slack, not at the best t itself: a box's
+/// entry distance and a triangle's t inside it round differently (by a few ulps), and a
+/// triangle at exactly the best t must still be tested for the tie-break (rays through a
+/// shared vertex meet every triangle there at the same t). The slack costs a few more
+/// box visits, never a different hit.
+inline constexpr float tie_slack = 1.0f + 8.0f * rounding_gamma(3);
+
+/// The distance beyond which boxes are culled for a best hit at `best_t` (>= 0).
+OOC_HD OOC_FORCE_INLINE float cull_distance(float best_t) { return best_t * tie_slack; }
+
+/// True when a triangle at (t, position) beats the best hit so far (smaller t, or equal t
+/// and smaller sorted position).
+OOC_HD OOC_FORCE_INLINE bool closer_hit(float t, std::uint32_t position, const Hit& best) {
+  return t < best.t || (t == best.t && position < best.triangle);
+}
+
+/// Walks treelet `v` (whose first triangle is sorted position `first`) from its root for
+/// the closest hit; `best.triangle` holds a sorted position while tracing. The root's box
+/// is not tested: the top leaf that led here has the same box.
+template <TriangleTest Test>
+OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_t first, const RayPrecomputed& r,
+                                              float tmin, Hit& best) {
+  std::uint32_t stack[max_traversal_stack];
+  float stack_t[max_traversal_stack];
+  std::uint32_t sp = 0;
+  std::uint32_t node = 0;
+  for (;;) {
+    const NodeLink link = v.links[node];
+    if (link.is_inner()) {
+      // Ordered descent: both children tested, the nearer taken, the farther pushed.
+      const std::uint32_t left = link.index;
+      float tl, tr;
+      const float cull = cull_distance(best.t);
+      const bool hl = intersect_box(r.box, v.boxes[left], tmin, cull, tl);
+      const bool hr = intersect_box(r.box, v.boxes[left + 1], tmin, cull, tr);
+      if (hl && hr) {
+        const bool right_first = tr < tl;
+        OOC_ASSERT(sp < max_traversal_stack);
+        stack[sp] = right_first ? left : left + 1;
+        stack_t[sp] = right_first ? tl : tr;
+        ++sp;
+        node = right_first ? left + 1 : left;
+        continue;
+      }
+      if (hl || hr) {
+        node = hl ? left : left + 1;
+        continue;
+      }
+    } else {
+      for (std::uint32_t i = link.index, end = link.index + link.count; i < end; ++i) {
+        const Vec3f a = v.corner(i, 0), b = v.corner(i, 1), c = v.corner(i, 2);
+        TriangleHit h;
+        const bool hit = Test == TriangleTest::watertight
+                             ? intersect_triangle_watertight(r.tri, a, b, c, tmin, best.t, h)
+                             : intersect_triangle_fast(r.box.origin, r.direction, a, b, c, tmin, best.t, h);
+        if (hit && closer_hit(h.t, first + i, best)) {
+          best.t = h.t;
+          best.u = h.u;
+          best.v = h.v;
+          best.triangle = first + i;
+          best.normal = triangle_normal(a, b, c);
+        }
+      }
+    }
+    // Pop the next entry still nearer than the best hit.
+    for (;;) {
+      if (sp == 0) return;
+      --sp;
+      if (stack_t[sp] <= cull_distance(best.t)) {
+        node = stack[sp];
+        break;
+      }
+    }
+  }
+}
+
+/// Continues the top traversal of a ray from its stack (`stack[0, sp)`, entry distances in
+/// `stack_t`) until the stack is empty (returns true: the ray is done) or a large root's
+/// treelet is not at hand (returns false: the large root is back on the stack, untested).
+/// `resolve(k, view, first)` fills treelet k's view and first sorted position and returns
+/// true when it is at hand (the out-of-core tracer raises its request when not).
+template <TriangleTest Test, class Resolve>
+OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* links, std::uint32_t* stack,
+                                          float* stack_t, std::uint32_t& sp, const RayPrecomputed& r, float tmin,
+                                          Hit& best, Resolve&& resolve) {
+  for (;;) {
+    // Pop an entry that may still hold a closer hit; test its box if nobody did.
+    std::uint32_t node;
+    for (;;) {
+      if (sp == 0) return true;
+      --sp;
+      const float entry = stack_t[sp];
+      if (entry > cull_distance(best.t)) continue;
+      node = stack[sp];
+      float tn;
+      if (entry == untested_entry && !intersect_box(r.box, boxes[node], tmin, cull_distance(best.t), tn)) continue;
+      break;
+    }
+    // Descend through inner top nodes, nearer child first.
+    for (;;) {
+      const NodeLink link = links[node];
+      if (link.is_inner()) {
+        const std::uint32_t left = link.index;
+        float tl, tr;
+        const float cull = cull_distance(best.t);
+        const bool hl = intersect_box(r.box, boxes[left], tmin, cull, tl);
+        const bool hr = intersect_box(r.box, boxes[left + 1], tmin, cull, tr);
+        if (hl && hr) {
+          const bool right_first = tr < tl;
+          OOC_ASSERT(sp < max_traversal_stack);
+          stack[sp] = right_first ? left : left + 1;
+          stack_t[sp] = right_first ? tl : tr;
+          ++sp;
+          node = right_first ? left + 1 : left;
+          continue;
+        }
+        if (hl || hr) {
+          node = hl ? left : left + 1;
+          continue;
+        }
+        break;  // neither child: pop
+      }
+      // A large root: walk its treelet if at hand, else suspend on it.
+      TreeletView view;
+      std::uint32_t first = 0;
+      if (!resolve(link.index, view, first)) {
+        OOC_ASSERT(sp < max_traversal_stack);
+        stack[sp] = node;
+        stack_t[sp] = untested_entry;
+        ++sp;
+        return false;
+      }
+      traverse_treelet<Test>(view, first, r, tmin, best);
+      break;
+    }
+  }
+}
+
+/// A plain host tracer over an Hlbvh in host memory (every treelet at hand): the in-core
+/// reference for tests and the in-core rate for benchmarks. Thread-safe (`trace` is const).
+class HlbvhInCore {
+ public:
+  /// Checks the hierarchy's depths against the stacks (throws std::length_error).
+  explicit HlbvhInCore(const Hlbvh& h, TriangleTest test = TriangleTest::watertight) : h_(h), test_(test) {
+    check_stack_depths(hlbvh_depths(h));
+  }
+  /// The closest hit of `ray` (`Hit::triangle` a scene triangle id).
+  Hit trace(const Ray& ray) const {
+    return test_ == TriangleTest::watertight ? trace_with<TriangleTest::watertight>(ray)
+                                             : trace_with<TriangleTest::fast>(ray);
+  }
+
+ private:
+  template <TriangleTest Test>
+  Hit trace_with(const Ray& ray) const {
+    Hit best = miss_hit(ray.tmax);
+    if (h_.top_links.empty()) return best;
+    const RayPrecomputed r = precompute_ray(ray);
+    std::uint32_t stack[max_traversal_stack];
+    float stack_t[max_traversal_stack];
+    std::uint32_t sp = 1;
+    stack[0] = 0;
+    stack_t[0] = untested_entry;
+    const Hlbvh& h = h_;
+    traverse_top<Test>(h.top_boxes.data(), h.top_links.data(), stack, stack_t, sp, r, ray.tmin, best,
+                       [&h](std::uint32_t k, TreeletView& view, std::uint32_t& first) {
+                         view = h.treelet(k);
+                         first = std::uint32_t(h.treelets[k].first_primitive);
+                         return true;
+                       });
+    if (best.triangle != no_hit) best.triangle = h.triangle_ids[best.triangle];
+    return best;
+  }
+
+  const Hlbvh& h_;
+  TriangleTest test_;
+};
+
+/// Closest hits of `rays[0, n)` into `hits` through `h` on the host, serially.
+inline void trace_hlbvh_in_core(const Hlbvh& h, const Ray* rays, Hit* hits, std::uint64_t n,
+                                TriangleTest test = TriangleTest::watertight) {
+  const HlbvhInCore tracer(h, test);
+  for (std::uint64_t i = 0; i < n; ++i) hits[i] = tracer.trace(rays[i]);
+}
+
+}  // namespace ooc
