@@ -2,3 +2,8 @@ find_package(CLI11 CONFIG REQUIRED)
 add_executable(ooc_trace ooc_trace.cpp)
 find_package(nlohmann_json CONFIG REQUIRED)
 target_link_libraries(ooc_trace PRIVATE ooc::ooc ooc_build_flags CLI11::CLI11 nlohmann_json::nlohmann_json)
+# --check compares with Embree's closest hits through the tests' adapter (Embree is the
+# example's dependency, never the library's).
+find_package(embree 3 CONFIG REQUIRED)
+target_link_libraries(ooc_trace PRIVATE embree)
+target_include_directories(ooc_trace PRIVATE ${PROJECT_SOURCE_DIR}/tests)

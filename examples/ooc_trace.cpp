@@ -1,22 +1,29 @@
 // ooc_trace: the ooc example program. It loads a scene (an OBJ file, a scene cache or a
-// built-in procedural scene) and builds its HLBVH out-of-core through a bounded device
-// arena (§5): setup, the out-of-core sort, stages 1, 2, 3a, 3b and the top refit. It
-// prints what each stage took and moved (Tables 1-3), validates the tree against the
-// scene, and writes the figures as JSON with --stats.
+// built-in procedural scene), builds its HLBVH out-of-core through a bounded device arena
+// (§5: setup, the out-of-core sort, stages 1, 2, 3a, 3b and the top refit), validates it,
+// then path traces it (§6-§7) through the same arena, treelets paged in as rays ask for
+// them, and writes the image (PNG or PFM by the extension of -o). It prints what each
+// stage and frame took and moved (Tables 1-4) and writes the figures as JSON with --stats;
+// --check N compares N random rays' closest hits with Embree's.
 #include <ooc/ooc.hpp>
+#include <ooc/trace/image_io.hpp>
 
 #include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 #include <sys/resource.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <exception>
 #include <fstream>
 #include <memory>
+#include <random>
 #include <string>
 #include <vector>
+
+#include "embree_tracer.hpp"
 
 namespace {
 
@@ -50,6 +57,67 @@ nlohmann::json stage_json(const ooc::BuildStageFigures& s) {
 /// Scenes below this many triangles are validated unless --no-validate.
 constexpr std::uint64_t validate_by_default_below = 10'000'000;
 
+/// A one-line progress bar on stderr (redrawn in place).
+void progress(const std::string& what, double fraction, const std::string& detail) {
+  constexpr int width = 24;
+  const int filled = int(std::lround(fraction * width));
+  std::fprintf(stderr, "\r  %-8s [%s%s] %s\x1b[K", what.c_str(), std::string(std::size_t(filled), '#').c_str(),
+               std::string(std::size_t(width - filled), '.').c_str(), detail.c_str());
+  std::fflush(stderr);
+}
+
+/// Parses "WxH" into two positive sizes; false when it is not that.
+bool parse_image_size(const std::string& text, std::uint32_t& w, std::uint32_t& h) {
+  unsigned long a = 0, b = 0;
+  char x = 0, rest = 0;
+  if (std::sscanf(text.c_str(), "%lu%c%lu%c", &a, &x, &b, &rest) != 3 || (x != 'x' && x != 'X')) return false;
+  if (a == 0 || b == 0 || a > 16384 || b > 16384) return false;
+  w = std::uint32_t(a);
+  h = std::uint32_t(b);
+  return true;
+}
+
+/// What --check measured.
+struct CheckFigures {
+  std::uint64_t rays = 0;
+  std::uint64_t agree = 0;           ///< Same hit/miss and triangle id.
+  std::uint64_t both_hit = 0;        ///< Both hit (the same or another triangle).
+  double max_t_relative_error = 0.0;  ///< Over rays that hit the same triangle.
+};
+
+/// N random rays (origins inside the scene bounds, uniform directions, seeded) through
+/// `tracer` and Embree; agreement of hit/miss and triangle id.
+template <class Tracer>
+CheckFigures check_against_embree(const ooc::Scene& scene, Tracer& tracer, std::uint64_t n) {
+  CheckFigures f;
+  f.rays = n;
+  if (n == 0 || scene.triangle_count() == 0) return f;
+  const ooc::Aabb b = scene.bounds();
+  std::mt19937_64 rng(0xC0FFEEull);
+  std::uniform_real_distribution<float> u01(0.0f, 1.0f);
+  std::vector<ooc::Ray> rays(n);
+  for (ooc::Ray& r : rays) {
+    r.origin = {b.lo.x + u01(rng) * (b.hi.x - b.lo.x), b.lo.y + u01(rng) * (b.hi.y - b.lo.y),
+                b.lo.z + u01(rng) * (b.hi.z - b.lo.z)};
+    const float z = 2.0f * u01(rng) - 1.0f, phi = 6.2831853f * u01(rng), s = std::sqrt(std::max(0.0f, 1.0f - z * z));
+    r.direction = {s * std::cos(phi), s * std::sin(phi), z};
+    r.tmin = 0.0f;
+    r.tmax = __builtin_huge_valf();
+  }
+  std::vector<ooc::Hit> ours(n), theirs(n);
+  tracer.trace(rays.data(), ours.data(), n);
+  ooc_test::EmbreeTracer embree(scene);
+  embree.trace(rays.data(), theirs.data(), n);
+  for (std::uint64_t i = 0; i < n; ++i) {
+    const bool same = ours[i].triangle == theirs[i].triangle;
+    f.agree += same ? 1 : 0;
+    f.both_hit += ours[i].hit() && theirs[i].hit() ? 1 : 0;
+    if (same && ours[i].hit() && theirs[i].t > 0)
+      f.max_t_relative_error = std::max(f.max_t_relative_error, std::fabs(double(ours[i].t) - theirs[i].t) / theirs[i].t);
+  }
+  return f;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -59,6 +127,9 @@ int main(int argc, char** argv) {
   int threads = 0;
   ooc::HlbvhBuildConfig config;
   bool build_only = false, validate = false, no_validate = false;
+  std::string size_text = "512x384", camera_text, output_path = "ooc_trace.png";
+  std::uint32_t spp = 16, bounces = 5;
+  std::uint64_t check_rays = 0;
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
       ->capture_default_str();
   app.add_option("--arena", arena_text, "device arena capacity, e.g. 64MiB, 1.5GiB, 4096")->capture_default_str();
@@ -74,6 +145,12 @@ int main(int argc, char** argv) {
   app.add_option("--stats", stats_path, "write the run's figures as JSON to this file");
   app.add_option("--write-cache", cache_path, "write the scene to this cache file and run from it");
   app.add_flag("--build-only", build_only, "build the hierarchy and stop");
+  app.add_option("--spp", spp, "samples per pixel (one frame each)")->capture_default_str()->check(CLI::Range(1, 1 << 20));
+  app.add_option("--size", size_text, "image size WxH")->capture_default_str();
+  app.add_option("--bounces", bounces, "most diffuse bounces a path (§7: 5)")->capture_default_str()->check(CLI::Range(0, 64));
+  app.add_option("--camera", camera_text, "EYE,TARGET,UP,FOV: ten numbers (default: frames the scene)");
+  app.add_option("-o,--output", output_path, "image file, .png (sRGB) or .pfm (linear)")->capture_default_str();
+  app.add_option("--check", check_rays, "trace this many random rays through Embree too and report the agreement");
   app.add_flag("--validate", validate, "validate the tree (default below 10M triangles)");
   app.add_flag("--no-validate", no_validate, "skip the validation");
   try {
@@ -95,6 +172,28 @@ int main(int argc, char** argv) {
   if (page == 0 || (page & (page - 1)) != 0) {
     std::fprintf(stderr, "ooc_trace: --page %u is not a power of two\n", page);
     return 2;
+  }
+  std::uint32_t width = 0, height = 0;
+  if (!parse_image_size(size_text, width, height)) {
+    std::fprintf(stderr, "ooc_trace: --size '%s' is not WxH with both from 1 to 16384\n", size_text.c_str());
+    return 2;
+  }
+  ooc::Camera camera;
+  if (!camera_text.empty()) {
+    try {
+      camera = ooc::parse_camera(camera_text);
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "ooc_trace: --camera: %s\n", e.what());
+      return 2;
+    }
+  }
+  if (!build_only) {
+    try {
+      (void)ooc::image_format_for(output_path);
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "ooc_trace: -o: %s\n", e.what());
+      return 2;
+    }
   }
 
   // Load the scene; what ingest skipped goes to stderr and to the statistics.
@@ -139,9 +238,17 @@ int main(int argc, char** argv) {
   ooc::Hlbvh hlbvh;
   ooc::HlbvhBuildStats build;
   try {
+    std::uint32_t done = 0;
+    config.progress = [&](const ooc::BuildStageFigures& s) {
+      ++done;
+      progress("build", done / 7.0,
+               s.name + " " + std::to_string(int(s.seconds * 1e3)) + " ms, " + ooc::format_bytes(s.traffic.to_device.bytes) +
+                   " up");
+    };
     hlbvh = ooc::build_hlbvh(arena, scene, config, &build);
+    std::fprintf(stderr, "\n");
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "ooc_trace: %s\n", e.what());
+    std::fprintf(stderr, "\nooc_trace: %s\n", e.what());
     return 1;
   }
 
@@ -181,6 +288,111 @@ int main(int argc, char** argv) {
   std::printf("  peak arena %s of %s, peak host %s\n", ooc::format_bytes(build.peak_arena_bytes).c_str(),
               ooc::format_bytes(arena.capacity()).c_str(), ooc::format_bytes(peak_host_bytes()).c_str());
   if (run_validation) std::printf("  validation: %s\n", report.summary().c_str());
+
+  // The render (§6-§7): the treelets paged through the same arena, now empty.
+  nlohmann::json render_json, check_json;
+  bool render_ok = true;
+  if (!build_only) {
+    try {
+      const float aspect = float(width) / float(height);
+      if (camera_text.empty()) {
+        camera = ooc::frame_scene(scene.bounds(), aspect);
+        if (loaded.has_view) {  // a built-in scene's own view (inside the room of shelves)
+          camera.eye = loaded.eye;
+          camera.target = loaded.target;
+          camera.up = {0.0f, 1.0f, 0.0f};
+          camera.fov_y = 60.0f;
+        }
+      }
+      ooc::TracerConfig tracer_config;
+      const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(hlbvh);
+      const std::uint64_t free = arena.free_bytes();
+      // Every treelet a slot when that leaves a quarter of the arena for the rays; else
+      // three quarters of it for slots and the treelets come and go.
+      tracer_config.segment_budget_bytes = everything <= free / 4 * 3 ? everything : free / 4 * 3;
+      ooc::HlbvhTracer<Device> tracer(arena, hlbvh, tracer_config);
+      ooc::PathTracerConfig path_config;
+      path_config.width = width;
+      path_config.height = height;
+      path_config.spp = spp;
+      path_config.bounces = bounces;
+      ooc::PathTracer<Device> renderer(device, camera, path_config);
+      // The path tracer's view of the tracer: trace(), with the figures summed.
+      struct CountingTracer {
+        ooc::HlbvhTracer<Device>& tracer;
+        std::uint64_t rounds = 0, requests = 0, h2d = 0;
+        void trace(const ooc::Ray* rays, ooc::Hit* hits, std::uint64_t n) {
+          ooc::TraceStats st;
+          tracer.trace(rays, hits, n, &st);
+          rounds += st.rounds;
+          requests += st.requests;
+          h2d += st.bytes_up;
+        }
+      } traced{tracer};
+      const std::uint64_t& rounds = traced.rounds;
+      const std::uint64_t& requests = traced.requests;
+      const std::uint64_t& h2d = traced.h2d;
+      double seconds = 0.0;
+      std::uint64_t rays = 0;
+      for (std::uint32_t f = 0; f < spp; ++f) {
+        const ooc::FrameStats fs = renderer.render_frame(traced);
+        seconds += fs.seconds;
+        rays += fs.rays();
+        progress("render", double(f + 1) / spp,
+                 "frame " + std::to_string(f + 1) + "/" + std::to_string(spp) + ", " +
+                     std::to_string(seconds > 0 ? double(rays) / seconds * 1e-6 : 0.0).substr(0, 5) + " Mrays/s, " +
+                     ooc::format_bytes(h2d) + " up");
+      }
+      std::fprintf(stderr, "\n");
+      const ooc::Image image = renderer.image();
+      ooc::write_image(output_path, image);
+      const std::uint64_t image_hash = ooc::image_checksum(image);
+      const std::uint64_t nonfinite = ooc::nonfinite_pixel_count(image);
+      const ooc::TransferModel model;
+      ooc::TrafficCounts per_frame;
+      per_frame.to_device.bytes = h2d / spp;
+      const double spf = seconds / spp;
+      std::printf("  render: %ux%u, %u spp, %u bounces: %.3f s a frame, %.2f Mrays/s, %.1f rounds and %.1f treelet "
+                  "requests a frame, %s up a frame, %s resident; %s (checksum %016llx, %llu non-finite pixels)\n",
+                  width, height, spp, bounces, spf, seconds > 0 ? double(rays) / seconds * 1e-6 : 0.0,
+                  double(rounds) / spp, double(requests) / spp, ooc::format_bytes(h2d / spp).c_str(),
+                  ooc::format_bytes(tracer.resident_bytes()).c_str(), output_path.c_str(),
+                  (unsigned long long)image_hash, (unsigned long long)nonfinite);
+      render_json = {{"frames", renderer.frames()},
+                     {"spp", spp},
+                     {"width", width},
+                     {"height", height},
+                     {"bounces", bounces},
+                     {"seconds_per_frame", spf},
+                     {"rays", rays},
+                     {"mrays_per_second", seconds > 0 ? double(rays) / seconds * 1e-6 : 0.0},
+                     {"rounds_per_frame", double(rounds) / spp},
+                     {"treelet_requests_per_frame", double(requests) / spp},
+                     {"h2d_bytes_per_frame", double(h2d) / spp},
+                     {"modeled_transfer_seconds_per_frame", model.seconds(per_frame)},
+                     {"resident_bytes", tracer.resident_bytes()},
+                     {"segment_budget_bytes", tracer_config.segment_budget_bytes},
+                     {"treelet_slots", tracer.segment_table().slots()},
+                     {"image_checksum", image_hash},
+                     {"nonfinite_pixels", nonfinite},
+                     {"output", output_path}};
+      render_ok = nonfinite == 0;
+      if (check_rays > 0) {
+        const CheckFigures c = check_against_embree(scene, tracer, check_rays);
+        const double agreement = c.rays > 0 ? double(c.agree) / double(c.rays) : 1.0;
+        std::printf("  check: %llu random rays, %.4f%% agree with Embree on hit/miss and triangle, max relative t "
+                    "error %.2g\n",
+                    (unsigned long long)c.rays, 100.0 * agreement, c.max_t_relative_error);
+        check_json = {{"rays", c.rays},
+                      {"agreement", agreement},
+                      {"both_hit", c.both_hit},
+                      {"max_t_relative_error", c.max_t_relative_error}};
+      }
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "\nooc_trace: %s\n", e.what());
+      return 1;
+    }
+  }
 
   if (!stats_path.empty()) {
     nlohmann::json stats;
@@ -246,6 +458,8 @@ int main(int argc, char** argv) {
       b["valid"] = nullptr;  // not checked
     }
     stats["build"] = b;
+    if (!render_json.is_null()) stats["render"] = render_json;
+    if (!check_json.is_null()) stats["check"] = check_json;
     std::ofstream out(stats_path);
     out << stats.dump(2) << "\n";
     if (!out) {
@@ -253,6 +467,5 @@ int main(int argc, char** argv) {
       return 1;
     }
   }
-  (void)build_only;  // the renderer (§6-§7) runs after the build unless --build-only
-  return run_validation && !report.ok() ? 1 : 0;
+  return (run_validation && !report.ok()) || !render_ok ? 1 : 0;
 }

@@ -8,3 +8,4 @@
 #include "ooc/sort.hpp"
 #include "ooc/scene.hpp"
 #include "ooc/bvh.hpp"
+#include "ooc/trace.hpp"

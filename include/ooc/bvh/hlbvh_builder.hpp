@@ -17,6 +17,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstring>
+#include <functional>
 #include <cstdint>
 #include <numeric>
 #include <stdexcept>
@@ -41,6 +42,14 @@
 
 namespace ooc {
 
+/// One stage's figures, as Table 3 breaks the build down.
+struct BuildStageFigures {
+  std::string name;       ///< setup, sort, stage1, stage2, stage3a, stage3b, refit.
+  double seconds = 0.0;   ///< Wall time.
+  TrafficCounts traffic;  ///< Bytes and transfers each way.
+  std::uint64_t rounds = 0;  ///< Kernel rounds (buckets, levels, paging rounds, root rounds).
+};
+
 /// How the build runs; defaults from the paper.
 struct HlbvhBuildConfig {
   /// Most triangles a leaf (1: the paper's node counts, 2N - 1).
@@ -60,14 +69,8 @@ struct HlbvhBuildConfig {
   double stage3_pool_fraction = 0.5;
   /// How the round driver pages.
   PagingConfig paging = {};
-};
-
-/// One stage's figures, as Table 3 breaks the build down.
-struct BuildStageFigures {
-  std::string name;       ///< setup, sort, stage1, stage2, stage3a, stage3b, refit.
-  double seconds = 0.0;   ///< Wall time.
-  TrafficCounts traffic;  ///< Bytes and transfers each way.
-  std::uint64_t rounds = 0;  ///< Kernel rounds (buckets, levels, paging rounds, root rounds).
+  /// Called on the host after each stage with its figures (a progress display); may be empty.
+  std::function<void(const BuildStageFigures&)> progress;
 };
 
 /// What the build did.
@@ -150,13 +153,22 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     s.name = name;
     return s;
   };
+  // Every stage's figures go to the statistics and, as they complete, to `progress`.
+  struct Recorder {
+    std::vector<BuildStageFigures>& stages;
+    const std::function<void(const BuildStageFigures&)>& progress;
+    void push_back(const BuildStageFigures& s) {
+      stages.push_back(s);
+      if (progress) progress(s);
+    }
+  } recorded{stats.stages, config.progress};
 
   Hlbvh h;
   h.primitive_count = n;
   h.leaf_size = config.leaf_size;
   if (n == 0) {
     for (const char* name : {"setup", "sort", "stage1", "stage2", "stage3a", "stage3b", "refit"})
-      stats.stages.push_back(stage(name));
+      recorded.push_back(stage(name));
     if (stats_out != nullptr) *stats_out = stats;
     return h;
   }
@@ -175,7 +187,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     s.seconds = detail::seconds_since(start);
     s.traffic = arena.traffic().total() - before;
     s.rounds = setup.resident ? 1 + setup.buckets : 2 * setup.buckets;
-    stats.stages.push_back(s);
+    recorded.push_back(s);
   }
   {
     BuildStageFigures s = stage("sort");
@@ -191,7 +203,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     s.seconds = detail::seconds_since(start);
     s.traffic = stats.sort.traffic;
     s.rounds = stats.sort.buckets + stats.sort.in_core_merges + stats.sort.sampled_rounds;
-    stats.stages.push_back(s);
+    recorded.push_back(s);
   }
 
   // Stage 1: the root treelet (or the root alone).
@@ -225,7 +237,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     }
     stats.stage1_nodes = treelet.nodes.size();
     s.seconds = detail::seconds_since(start);
-    stats.stages.push_back(s);
+    recorded.push_back(s);
   }
   // Stage 2: the mid levels.
   TopTree top;
@@ -241,7 +253,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     s.seconds = detail::seconds_since(start);
     s.traffic = stats.stage2.traffic;
     s.rounds = stats.stage2.rounds;
-    stats.stages.push_back(s);
+    recorded.push_back(s);
   }
   treelet = RootTreelet{};
 
@@ -373,8 +385,8 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       r0 = r1;
     }
   }
-  stats.stages.push_back(s3a);
-  stats.stages.push_back(s3b);
+  recorded.push_back(s3a);
+  recorded.push_back(s3b);
   {
     BuildStageFigures s = stage("refit");
     const auto start = std::chrono::steady_clock::now();
@@ -388,7 +400,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     s.seconds = detail::seconds_since(start);
     s.traffic = st.traffic;
     s.rounds = st.rounds;
-    stats.stages.push_back(s);
+    recorded.push_back(s);
   }
   stats.peak_arena_bytes = arena.peak();
   if (stats_out != nullptr) *stats_out = stats;

@@ -30,6 +30,11 @@ struct LoadedScene {
   Scene scene;          ///< The triangles.
   IngestCounts counts;  ///< Skipped vertices and faces (zero except for OBJ input).
   std::string kind;     ///< "obj", "cache" or "builtin".
+  /// A built-in scene's own view (`ProceduralPlan::eye` and `target`: inside the closed
+  /// room of `shelves`); false for files, whose default camera frames their bounds.
+  bool has_view = false;
+  Vec3f eye{0, 0, 0};     ///< The view's eye, when `has_view`.
+  Vec3f target{0, 0, 0};  ///< Where it looks, when `has_view`.
 };
 
 /// Loads the scene named by `spec`: `builtin:NAME[:k=v]...`, a scene cache (recognised by
@@ -40,6 +45,9 @@ inline LoadedScene load_scene(const std::string& spec, const SceneLoadOptions& o
   if (is_builtin_scene(spec)) {
     out.kind = "builtin";
     ProceduralPlan plan = plan_procedural(spec, options.procedural);
+    out.has_view = true;
+    out.eye = plan.eye;
+    out.target = plan.target;
     if (!options.write_cache.empty()) {
       SceneCacheWriter writer(options.write_cache, scene_cache_layout(plan.vertices, plan.triangles));
       generate_procedural(plan, writer.scene());

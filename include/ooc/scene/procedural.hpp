@@ -57,7 +57,8 @@ struct ProceduralPlan {
   double offset = 0;              ///< Distance from the origin (far).
   std::shared_ptr<const Scene> model;  ///< The copied model (shelves only).
   /// A camera position that sees the whole scene (for shelves: inside the closed room, in
-  /// front of the shelf wall; for the open scenes: outside their bounds on +z).
+  /// front of the shelf wall, which fills a 60-degree 4:3 view; for the open scenes:
+  /// outside their bounds on +z).
   Vec3f eye{0, 0, 0};
   Vec3f target{0, 0, 0};  ///< Where that camera looks.
 };
@@ -200,7 +201,11 @@ inline ProceduralPlan plan_procedural(const std::string& text, const ProceduralO
       const std::uint64_t per_shelf = (plan.count + plan.shelves - 1) / plan.shelves;
       const float w = float(detail::Shelves::width(per_shelf)), h = float(detail::Shelves::height(plan.shelves));
       const float depth = 2.0f + std::fmax(w, h);
-      plan.eye = {0.5f * w, 0.5f * h, depth - 0.05f};
+      // Near enough that the shelf wall (w x h at z = 1) just fills a 60-degree vertical,
+      // 4:3 view, so the copies are large in the picture; never behind the front wall.
+      const float tan_half = 0.57735027f;  // tan(30 degrees)
+      const float distance = 1.05f * std::fmax(0.5f * h / tan_half, 0.5f * w / (tan_half * 4.0f / 3.0f));
+      plan.eye = {0.5f * w, 0.5f * h, std::fmin(depth - 0.05f, 1.0f + distance)};
       plan.target = {0.5f * w, 0.5f * h, 1.0f};
     }
     plan.vertices = 8 + 8 * plan.shelves + plan.count * plan.model->vertex_count();
