@@ -7,3 +7,6 @@ target_link_libraries(ooc_trace PRIVATE ooc::ooc ooc_build_flags CLI11::CLI11 nl
 find_package(embree 3 CONFIG REQUIRED)
 target_link_libraries(ooc_trace PRIVATE embree)
 target_include_directories(ooc_trace PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+# The shortest program: load, build through a bounded arena, trace a few rays.
+add_executable(minimal minimal.cpp)
+target_link_libraries(minimal PRIVATE ooc::ooc ooc_build_flags)

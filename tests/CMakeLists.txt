@@ -50,4 +50,7 @@ if(OOC_BUILD_EXAMPLES)
   add_test(NAME ooc_trace_cli
            COMMAND ${CMAKE_COMMAND} -DOOC_TRACE=$<TARGET_FILE:ooc_trace> -DMODEL=${PROJECT_SOURCE_DIR}/data/stanford-bunny.obj
                    -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/ooc_trace_cli -P ${CMAKE_CURRENT_SOURCE_DIR}/cli/check_ooc_trace.cmake)
+  # The README's shortest program runs and its rays hit the bunny.
+  add_test(NAME minimal_example COMMAND minimal ${PROJECT_SOURCE_DIR}/data/stanford-bunny.obj)
+  set_tests_properties(minimal_example PROPERTIES PASS_REGULAR_EXPRESSION "ray 3 hits triangle")
 endif()
