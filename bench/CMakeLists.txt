@@ -9,7 +9,7 @@ foreach(source ${OOC_BENCH_SOURCES})
   target_link_libraries(${name} PRIVATE ooc::ooc ooc_build_flags benchmark::benchmark)
 endforeach()
 # Benchmarks that build Embree trees share the tests' helper (tests/embree_trees.hpp).
-foreach(name bench_build bench_path)
+foreach(name bench_build bench_path bench_trace)
   if(TARGET ${name})
     target_link_libraries(${name} PRIVATE embree)
     target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)

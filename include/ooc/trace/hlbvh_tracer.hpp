@@ -106,8 +106,13 @@ struct TraceRoundKernel {
   std::uint64_t n;
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
+    // Blocks take ray blocks in a scattered order (a multiplicative permutation by a
+    // prime above any grid size): a back end that hands each worker a contiguous range of
+    // blocks then still gets costly and cheap image regions mixed. Rays within a block stay
+    // adjacent (coherent). Each ray's result depends on that ray alone.
+    const std::uint64_t ray_block = std::uint64_t(block.index()) * 2654435761ull % block.grid_blocks();
     block.phase([&](std::uint32_t t) {
-      const std::uint64_t i = block.global_thread(t);
+      const std::uint64_t i = ray_block * block_threads + t;
       if (i >= n) return;
       std::uint32_t sp = stack_size[i];
       if (sp == 0) return;

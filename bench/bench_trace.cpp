@@ -1,0 +1,221 @@
+// Closest-hit rates of ooc's traversal (§6) beside Embree's rtcIntersect1 on the same rays
+// and triangles (issue 7 point 6), 2 threads each:
+//
+//   BM_trace/scene/tracer/rays
+//     scene   0 = the bunny (69,451 triangles, framed from outside), 1 = builtin:shelves with
+//             58 bunnies (4.0M triangles, the room's own camera)
+//     tracer  0 = Embree rtcIntersect1 (RTC_BUILD_QUALITY_HIGH, OpenMP over rays)
+//             1 = ooc host in-core (HlbvhInCore, OpenMP over rays: the traversal alone)
+//             2 = ooc out-of-core tracer on the CPU SIMT device, budget = every treelet (in-core)
+//             3 = the same at segment budget = 1/4 of the total treelet bytes
+//             4 = the same at 1/16
+//     rays    0 = primary (pinhole camera, 512 x 384, pixel centres)
+//             1 = diffuse bounce (from the primary hits, cosine-distributed about the normal)
+//
+// Counters: rays/s (the Mrays/s figure), x_embree (this rate over Embree's on the same rays,
+// measured once per process), rounds, segment uploads and bytes up per frame (one frame =
+// one call over all rays; treelets stay resident from frame to frame, as in a render),
+// resident device bytes. Hierarchies: the reference tree (leaf size 1) in the HLBVH layout
+// at the paper's large-root threshold (16384), built once per process.
+#include <benchmark/benchmark.h>
+
+#include <omp.h>
+
+#include <cmath>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <ooc/bvh.hpp>
+#include <ooc/device.hpp>
+#include <ooc/memory.hpp>
+#include <ooc/scene.hpp>
+#include <ooc/trace/camera.hpp>
+#include <ooc/trace/hlbvh_tracer.hpp>
+#include <ooc/trace/random.hpp>
+#include <ooc/trace/traverse.hpp>
+
+#include "embree_tracer.hpp"
+
+namespace {
+
+constexpr std::uint32_t width = 512, height = 384;
+constexpr int threads = 2;  // the 2-core machine of the issue's targets
+constexpr std::uint64_t large_root_threshold = 16384;
+
+struct BenchScene {
+  std::string name;
+  ooc::Scene scene;
+  ooc::Camera camera;
+  ooc::Hlbvh hlbvh;
+  std::unique_ptr<ooc_test::EmbreeTracer> embree;
+  std::vector<ooc::Ray> rays[2];  // primary, bounce
+  double embree_rate[2] = {0, 0};
+};
+
+/// Diffuse bounce rays from the primary hits: origin nudged off the surface along the
+/// face-forward normal, cosine-distributed directions from counter-based random numbers.
+std::vector<ooc::Ray> bounce_rays(const std::vector<ooc::Ray>& primary, const std::vector<ooc::Hit>& hits,
+                                  float offset) {
+  using namespace ooc::render_math;
+  std::vector<ooc::Ray> out;
+  for (std::size_t i = 0; i < primary.size(); ++i) {
+    const ooc::Hit& h = hits[i];
+    if (!h.hit()) continue;
+    const ooc::Ray& r = primary[i];
+    ooc::Vec3f n = normalize_or_zero(h.normal);
+    if (dot(n, r.direction) > 0) n = scale(n, -1.0f);
+    const ooc::Vec3f p = add(add(r.origin, scale(r.direction, h.t)), scale(n, offset));
+    // An orthonormal basis around n (Duff et al. 2017) and a cosine-weighted direction.
+    const float sign = std::copysign(1.0f, n.z);
+    const float a = -1.0f / (sign + n.z), b = n.x * n.y * a;
+    const ooc::Vec3f t1{1.0f + sign * n.x * n.x * a, sign * b, -sign * n.x}, t2{b, sign + n.y * n.y * a, -n.y};
+    const float u1 = ooc::random_uniform(i, 0, 1, 0, 7), u2 = ooc::random_uniform(i, 0, 1, 1, 7);
+    const float rr = std::sqrt(u1), phi = 6.2831853f * u2;
+    const float x = rr * std::cos(phi), y = rr * std::sin(phi), z = std::sqrt(std::fmax(0.0f, 1.0f - u1));
+    const ooc::Vec3f d = add(add(scale(t1, x), scale(t2, y)), scale(n, z));
+    out.push_back(ooc::Ray{p, 0.0f, d, __builtin_huge_valf()});
+  }
+  return out;
+}
+
+double embree_rate(const BenchScene& s, const std::vector<ooc::Ray>& rays) {
+  std::vector<ooc::Hit> hits(rays.size());
+  s.embree->trace(rays.data(), hits.data(), rays.size());  // warm
+  double best = 0;
+  for (int rep = 0; rep < 3; ++rep) {
+    const double start = omp_get_wtime();
+    s.embree->trace(rays.data(), hits.data(), rays.size());
+    const double rate = double(rays.size()) / (omp_get_wtime() - start);
+    best = rate > best ? rate : best;
+  }
+  return best;
+}
+
+const BenchScene& scene_of(std::int64_t which) {
+  static std::map<std::int64_t, std::unique_ptr<BenchScene>> scenes;
+  auto& slot = scenes[which];
+  if (slot) return *slot;
+  slot = std::make_unique<BenchScene>();
+  BenchScene& s = *slot;
+  if (which == 0) {
+    s.name = "bunny";
+    s.scene = ooc::load_scene(std::string(OOC_DATA_DIR) + "/stanford-bunny.obj").scene;
+    s.camera = ooc::frame_scene(s.scene.bounds(), float(width) / float(height));
+  } else {
+    const std::string spec = "builtin:shelves:copies=58";
+    s.name = "shelves-4M";
+    s.scene = ooc::load_scene(spec).scene;
+    const ooc::ProceduralPlan plan = ooc::plan_procedural(spec);
+    s.camera.eye = plan.eye;
+    s.camera.target = plan.target;
+    s.camera.fov_y = 50.0f;
+  }
+  // The hierarchy: reference input, tree and layout (what the out-of-core build equals).
+  {
+    const ooc::ReferenceInput in = ooc::prepare_reference_input(s.scene.view());
+    const ooc::BvhTree tree = ooc::build_reference_tree(in.codes, in.boxes);
+    const std::vector<std::uint32_t> ids(in.triangles.begin(), in.triangles.end());
+    s.hlbvh = ooc::layout_hlbvh(tree, s.scene.view(), ids.data(), large_root_threshold);
+  }
+  s.embree = std::make_unique<ooc_test::EmbreeTracer>(s.scene, threads);
+  // Primary rays through the pixel centres; bounce rays from their hits.
+  const ooc::CameraFrame frame = ooc::make_camera_frame(s.camera, float(width) / float(height));
+  for (std::uint32_t y = 0; y < height; ++y)
+    for (std::uint32_t x = 0; x < width; ++x)
+      s.rays[0].push_back(frame.ray((float(x) + 0.5f) / float(width), (float(y) + 0.5f) / float(height)));
+  std::vector<ooc::Hit> hits(s.rays[0].size());
+  s.embree->trace(s.rays[0].data(), hits.data(), hits.size());
+  const ooc::Aabb& b = s.scene.bounds();
+  const float extent = std::fmax(std::fmax(b.hi.x - b.lo.x, b.hi.y - b.lo.y), b.hi.z - b.lo.z);
+  s.rays[1] = bounce_rays(s.rays[0], hits, 1e-4f * extent);
+  for (int k = 0; k < 2; ++k) s.embree_rate[k] = embree_rate(s, s.rays[k]);
+  return s;
+}
+
+void BM_trace(benchmark::State& state) {
+  const BenchScene& s = scene_of(state.range(0));
+  const std::int64_t tracer = state.range(1);
+  const std::vector<ooc::Ray>& rays = s.rays[state.range(2)];
+  std::vector<ooc::Hit> hits(rays.size());
+  const std::int64_t n = std::int64_t(rays.size());
+  state.SetLabel(s.name + (state.range(2) == 0 ? " primary" : " bounce") +
+                 (tracer == 0   ? " embree"
+                  : tracer == 1 ? " ooc-host-in-core"
+                  : tracer == 2 ? " ooc-device-in-core"
+                  : tracer == 3 ? " ooc-budget-1/4"
+                                : " ooc-budget-1/16"));
+  double rounds = 0, uploads = 0, bytes_up = 0, resident = 0;
+  std::uint64_t frames = 0;
+  double start = omp_get_wtime();  // reset just before each timed loop
+  if (tracer == 0) {
+    start = omp_get_wtime();
+    for (auto _ : state) {
+      s.embree->trace(rays.data(), hits.data(), rays.size());
+      benchmark::DoNotOptimize(hits.data());
+    }
+  } else if (tracer == 1) {
+    const ooc::HlbvhInCore in_core(s.hlbvh);
+    start = omp_get_wtime();
+    for (auto _ : state) {
+#pragma omp parallel for schedule(dynamic, 1024) num_threads(threads)
+      for (std::int64_t i = 0; i < n; ++i) hits[std::size_t(i)] = in_core.trace(rays[std::size_t(i)]);
+      benchmark::DoNotOptimize(hits.data());
+    }
+  } else {
+    ooc::CpuSimtOptions options;
+    options.threads = threads;
+    ooc::CpuSimtDevice device(options);
+    const std::uint64_t total = 4 * s.hlbvh.segments.size();
+    ooc::TracerConfig config;
+    // A budget below one slot is raised to one slot (the bunny's 7 treelets at 1/16).
+    const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(s.hlbvh);
+    const std::uint64_t asked = tracer == 3 ? total / 4 : total / 16;
+    config.segment_budget_bytes = tracer == 2 ? 0 : (asked < least ? least : asked);
+    state.counters["budget_fraction"] =
+        tracer == 2 ? 1.0 : double(config.segment_budget_bytes) / double(total);
+    const std::uint64_t slots_bytes =
+        tracer == 2 ? ooc::HlbvhTracer<ooc::CpuSimtDevice>::everything_bytes(s.hlbvh) : config.segment_budget_bytes;
+    // Room for the slots, the top nodes and table, and one batch of every ray of a frame.
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, slots_bytes + s.hlbvh.structure_bytes() / 8 +
+                                                           (std::uint64_t(96) << 20));
+    ooc::HlbvhTracer<ooc::CpuSimtDevice> ooc_tracer(arena, s.hlbvh, config);
+    ooc::TraceStats stats;
+    ooc_tracer.trace(rays.data(), hits.data(), rays.size(), &stats);  // warm: the first frame's residency
+    start = omp_get_wtime();
+    for (auto _ : state) {
+      ooc_tracer.trace(rays.data(), hits.data(), rays.size(), &stats);
+      rounds += double(stats.rounds);
+      uploads += double(stats.segment_uploads);
+      bytes_up += double(stats.bytes_up);
+      ++frames;
+    }
+    resident = double(stats.resident_bytes);
+    state.counters["rounds"] = rounds / double(frames);
+    state.counters["segment_uploads"] = uploads / double(frames);
+    state.counters["bytes_up_per_frame"] = benchmark::Counter(bytes_up / double(frames), benchmark::Counter::kDefaults,
+                                                              benchmark::Counter::kIs1024);
+    state.counters["resident_bytes"] =
+        benchmark::Counter(resident, benchmark::Counter::kDefaults, benchmark::Counter::kIs1024);
+    state.counters["slots"] = double(stats.slots);
+  }
+  state.counters["rays"] = benchmark::Counter(double(rays.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
+  state.counters["x_embree"] =
+      double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start) / s.embree_rate[state.range(2)];
+  state.counters["embree_rays_per_s"] = s.embree_rate[state.range(2)];
+  state.counters["treelets"] = double(s.hlbvh.treelets.size());
+  state.counters["triangles"] = double(s.hlbvh.primitive_count);
+}
+
+}  // namespace
+
+BENCHMARK(BM_trace)
+    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4}, {0, 1}})
+    ->ArgNames({"scene", "tracer", "rays"})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime()
+    ->MinTime(0.5);
+
+BENCHMARK_MAIN();
