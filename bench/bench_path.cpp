@@ -1,10 +1,11 @@
 // The path tracer of §7 (diffuse, 5 bounces, Russian roulette, sun + camera light by NEE)
-// rendering frames through a closest-hit tracer: here Embree's rtcIntersect1 (the "same
-// path tracer on Embree" baseline of issue 7 point 6); ooc's out-of-core traversal joins
-// through the same function template once it lands (see OOC TRACER below), so both rows
-// come from one binary and one integrator.
+// rendering frames through a closest-hit tracer: ooc's out-of-core traversal in-core (a
+// slot for every treelet) beside Embree's rtcIntersect1 (the "same path tracer on Embree"
+// baseline of issue 7 point 6). Both rows go through one function template (OOC TRACER
+// below) on the same device, so they differ only in the tracer.
 //
-//   path_embree/scene   one frame (one sample per pixel, 512 x 384) per iteration
+//   path_ooc/scene      one frame (one sample per pixel, 512 x 384) per iteration, HlbvhTracer
+//   path_embree/scene   the same frame through ooc_test::EmbreeTracer
 //
 // Counters: paths/s (shown as M/s: the issue's Mpaths/s), rays/s over every ray the frame
 // traced (camera, bounce, shadow), rays per path, and the share of the frame spent inside
@@ -19,9 +20,12 @@
 #include <memory>
 #include <string>
 
+#include <ooc/bvh.hpp>
 #include <ooc/device.hpp>
+#include <ooc/memory.hpp>
 #include <ooc/scene.hpp>
 #include <ooc/trace/camera.hpp>
+#include <ooc/trace/hlbvh_tracer.hpp>
 #include <ooc/trace/path_tracer.hpp>
 
 #include "embree_tracer.hpp"
@@ -49,34 +53,20 @@ const BenchScene& scene_of(std::int64_t which) {
   } else {
     const std::string spec = which == 1 ? std::string("builtin:shelves") : std::string("builtin:shelves:copies=58");
     slot->name = which == 1 ? "shelves-1M" : "shelves-4M";
-    slot->scene = ooc::load_scene(spec).scene;
-    const ooc::ProceduralPlan plan = ooc::plan_procedural(spec);
-    slot->camera.eye = plan.eye;
-    slot->camera.target = plan.target;
-    slot->camera.fov_y = 50.0f;
+    const ooc::LoadedScene loaded = ooc::load_scene(spec);
+    slot->scene = loaded.scene;
+    slot->camera.eye = loaded.eye;  // the scene's own view, as ooc_trace takes it
+    slot->camera.target = loaded.target;
+    slot->camera.fov_y = 60.0f;
   }
   return *slot;
 }
 
 // OOC TRACER: the one place a tracer enters. Any type with
-// `void trace(const ooc::Ray*, ooc::Hit*, std::uint64_t)` fits; when
-// include/ooc/trace/hlbvh_tracer.hpp lands, add beside BM_path_embree
-//
-//     void BM_path_ooc(benchmark::State& state) {
-//       ... build the hierarchy of scene_of(state.range(0)).scene through an arena ...
-//       struct Adapter { ooc::HlbvhTracer<...>* t; ooc::TraceStats stats;
-//         void trace(const ooc::Ray* r, ooc::Hit* h, std::uint64_t n) { t->trace(r, h, n, &stats); } };
-//       Adapter adapter{&tracer};
-//       render_frames(state, adapter, scene_of(state.range(0)));
-//     }
-//     BENCHMARK(BM_path_ooc)->ArgName("scene")->DenseRange(0, 2)->Unit(benchmark::kMillisecond)->UseRealTime();
-//
-// so the two rows differ only in the tracer.
+// `void trace(const ooc::Ray*, ooc::Hit*, std::uint64_t)` fits: ooc's HlbvhTracer (its
+// TraceStats* argument defaults to none) and Embree's adapter alike.
 template <class Tracer>
-void render_frames(benchmark::State& state, const Tracer& tracer, const BenchScene& bench) {
-  ooc::CpuSimtOptions options;
-  options.threads = threads;
-  ooc::CpuSimtDevice device(options);
+void render_frames(benchmark::State& state, ooc::CpuSimtDevice& device, Tracer& tracer, const BenchScene& bench) {
   ooc::PathTracerConfig config;
   config.width = width;
   config.height = height;
@@ -99,6 +89,38 @@ void render_frames(benchmark::State& state, const Tracer& tracer, const BenchSce
   state.counters["triangles"] = double(bench.scene.triangle_count());
 }
 
+ooc::CpuSimtDevice make_device() {
+  ooc::CpuSimtOptions options;
+  options.threads = threads;
+  return ooc::CpuSimtDevice(options);
+}
+
+// Arena of the ooc row: the build's working set and then the tracer's resident treelets.
+constexpr std::uint64_t arena_bytes = std::uint64_t(3) << 30;
+
+// The HLBVH of each scene, built once through an arena (Google Benchmark may run a case
+// more than once).
+const ooc::Hlbvh& hlbvh_of(std::int64_t which) {
+  static std::map<std::int64_t, std::unique_ptr<ooc::Hlbvh>> hierarchies;
+  auto& slot = hierarchies[which];
+  if (!slot) {
+    ooc::CpuSimtDevice device = make_device();
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, arena_bytes);
+    slot = std::make_unique<ooc::Hlbvh>(ooc::build_hlbvh(arena, scene_of(which).scene));
+  }
+  return *slot;
+}
+
+void BM_path_ooc(benchmark::State& state) {
+  const BenchScene& bench = scene_of(state.range(0));
+  const ooc::Hlbvh& h = hlbvh_of(state.range(0));
+  ooc::CpuSimtDevice device = make_device();
+  ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, arena_bytes);
+  ooc::HlbvhTracer<ooc::CpuSimtDevice> tracer(arena, h);  // in-core: a slot for every treelet
+  render_frames(state, device, tracer, bench);
+  state.counters["resident_bytes"] = double(tracer.resident_bytes());
+}
+
 // Embree's tree of each scene, built once (Google Benchmark may run a case more than once).
 const ooc_test::EmbreeTracer& embree_of(std::int64_t which) {
   static std::map<std::int64_t, std::unique_ptr<ooc_test::EmbreeTracer>> tracers;
@@ -110,11 +132,13 @@ const ooc_test::EmbreeTracer& embree_of(std::int64_t which) {
 void BM_path_embree(benchmark::State& state) {
   const BenchScene& bench = scene_of(state.range(0));
   const ooc_test::EmbreeTracer& tracer = embree_of(state.range(0));
-  render_frames(state, tracer, bench);
+  ooc::CpuSimtDevice device = make_device();
+  render_frames(state, device, tracer, bench);
 }
 
 }  // namespace
 
+BENCHMARK(BM_path_ooc)->ArgName("scene")->DenseRange(0, 2)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_path_embree)->ArgName("scene")->DenseRange(0, 2)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK_MAIN();
