@@ -140,6 +140,9 @@ int main(int argc, char** argv) {
   app.add_option("--root-bits", config.root_bits, "stage 1's Morton code bits (§5.2.1: 20); 0 skips stage 1")
       ->capture_default_str()
       ->check(CLI::Range(0, 60));
+  app.add_option("--morton-bits", config.morton_bits_per_axis, "Morton grid bits an axis (§5: 20)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 20));
   app.add_option("--leaf", config.leaf_size, "most triangles a leaf")->capture_default_str()->check(CLI::Range(1, 16));
   app.add_option("--threads", threads, "OpenMP threads (0 = default)")->check(CLI::NonNegativeNumber);
   app.add_option("--stats", stats_path, "write the run's figures as JSON to this file");
@@ -422,6 +425,7 @@ int main(int argc, char** argv) {
                         {"root_bits", build.root_bits},
                         {"requested_root_bits", config.root_bits},
                         {"leaf_size", config.leaf_size},
+                        {"morton_bits_per_axis", config.morton_bits_per_axis},
                         {"large_root_threshold", build.threshold},
                         {"nodes", tree.nodes.size()},
                         {"top_nodes", build.top_nodes},

@@ -246,3 +246,33 @@ TEST_CASE("hlbvh build: local indices are 16-bit where a treelet's vertices allo
     CHECK(corners);
   }
 }
+
+TEST_CASE("hlbvh build: coarser Morton grids equal the reference at the same bits, and cost more SAH") {
+  const ooc::Scene scene = bunny();
+  Device device = ooc_test::make_device();
+  double previous_sah = 0.0;
+  for (std::uint32_t bits : {20u, 16u, 10u, 4u}) {
+    CAPTURE(bits);
+    Oracle o;
+    o.input = ooc::prepare_reference_input(scene.view(), bits);
+    o.ids.assign(o.input.triangles.begin(), o.input.triangles.end());
+    o.tree = ooc::build_reference_tree(o.input.codes, o.input.boxes);
+    o.layout = ooc::layout_hlbvh(o.tree, scene.view(), o.ids.data(), 4096);
+    // Every code lies on the coarse grid: its low 3 * (20 - bits) bits are zero.
+    const std::uint64_t low = (std::uint64_t(1) << (3 * (20 - bits))) - 1;
+    bool on_grid = true;
+    for (std::uint64_t c : o.input.codes) on_grid = on_grid && (c & low) == 0;
+    CHECK(on_grid);
+    ooc::HlbvhBuildConfig config;
+    config.morton_bits_per_axis = bits;
+    config.page_elements = 4096;
+    const ooc::Hlbvh h = build(device, scene, 8ull << 20, config);
+    CHECK(layout_difference(h, o.layout) == "");
+    const ooc::BvhTree tree = ooc::hlbvh_canonical_tree(h);
+    const ooc::BvhValidation report = ooc::validate_tree(tree, o.input.boxes);
+    CHECK_MESSAGE(report.ok(), report.summary());
+    const double sah = ooc::sah_cost(tree);
+    if (bits == 4) CHECK(sah > previous_sah);  // 16 cells an axis: clearly a worse tree
+    previous_sah = sah;
+  }
+}

@@ -350,7 +350,7 @@ TEST_CASE("a floor under the sun has radiance albedo E cos / pi in every pixel, 
   }
 }
 
-TEST_CASE("the camera light gives irradiance E at the target distance, falling with the squared distance") {
+TEST_CASE("the camera light gives irradiance E at the target, falling with the squared distance and off-axis") {
   ooc::Scene scene = floor_scene();
   ooc_test::EmbreeTracer tracer(scene);
   auto device = ooc_test::make_device();
@@ -367,13 +367,15 @@ TEST_CASE("the camera light gives irradiance E at the target distance, falling w
   const float focus2 = 18.0f;  // |eye - target|^2 with the eye at (0, 3, 3)
   for (std::uint32_t py = 4; py < 31; py += 5)  // from row 4: nearer the top a footprint spans too much
     for (std::uint32_t px = 1; px < 41; px += 8) {
-      // The floor point at the pixel centre: radiance a/pi * E * focus^2 / d^2 * cos.
+      // The floor point at the pixel centre: radiance a/pi * E * focus^2 / d^2 * cos at the
+      // surface * cos at the light (its lobe around the view direction).
       const ooc::Ray r = f.ray((float(px) + 0.5f) / 41.0f, (float(py) + 0.5f) / 31.0f);
       const float t = -r.origin.y / r.direction.y;
       const Vec3f p{r.origin.x + t * r.direction.x, 0.0f, r.origin.z + t * r.direction.z};
       const Vec3f l = ooc::render_math::sub(cam.eye, p);
       const float d2 = ooc::render_math::dot(l, l);
-      const float expected = 0.6f / 3.14159265f * 2.0f * focus2 / d2 * (l.y / std::sqrt(d2));
+      const float cos_emit = -ooc::render_math::dot(f.forward, l) / std::sqrt(d2);
+      const float expected = 0.6f / 3.14159265f * 2.0f * focus2 / d2 * (l.y / std::sqrt(d2)) * cos_emit;
       // The pixel's footprint averages a smooth function: 2% covers its curvature.
       INFO("pixel " << px << ", " << py);
       CHECK(std::fabs(img.at(px, py, 1) - expected) < 0.02f * expected);
@@ -522,7 +524,7 @@ TEST_CASE("no NaN or infinity with degenerate triangles and the camera inside ge
     // Lit without setup: the camera light shows the inside of the closed box (not from
     // the box's corner, where every primary ray starts on the walls).
     INFO("eye " << cam.eye.x << "," << cam.eye.y << "," << cam.eye.z);
-    if (cam.eye.x != 1.0f) CHECK(image_mean(img).x > 0.01f);
+    if (cam.eye.x != 1.0f) CHECK(image_mean(img).x > 1e-3f);
   }
   // Far from the origin, tiny triangles (many degenerate in float), framed by default.
   ooc::LoadedScene far = ooc::load_scene("builtin:far:triangles=500");

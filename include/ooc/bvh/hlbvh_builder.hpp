@@ -54,6 +54,9 @@ struct BuildStageFigures {
 struct HlbvhBuildConfig {
   /// Most triangles a leaf (1: the paper's node counts, 2N - 1).
   std::uint32_t leaf_size = 1;
+  /// Morton grid bits an axis (§5: 20; 16 or 10 quantize coarser: faster to sort and emit
+  /// on clustered scenes, a worse tree; issue 8).
+  std::uint32_t morton_bits_per_axis = ooc::morton_bits_per_axis;
   /// Stage 1's code bits (§5.2.1: 20); 0 skips stage 1 (Table 2, last column). Lowered
   /// to what the arena holds when the block descriptor does not fit (`HlbvhBuildStats::root_bits`).
   std::uint32_t root_bits = 20;
@@ -182,6 +185,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     SetupConfig setup_config;
     setup_config.boxes = false;
     setup_config.centroids = false;
+    setup_config.morton_bits_per_axis = config.morton_bits_per_axis;
     const SetupResult setup =
         compute_scene_setup(arena, scene, SetupOutputs{nullptr, nullptr, codes.data()}, setup_config);
     s.seconds = detail::seconds_since(start);

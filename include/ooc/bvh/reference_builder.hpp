@@ -145,9 +145,11 @@ struct ReferenceInput {
 /// The serial CPU path from triangles to sorted input: boxes, centroids (as the setup
 /// stage computes them), the centroid bounds, 60-bit Morton codes, then a sort by
 /// (code, triangle index), which equals a stable sort by code — so the order is the one
-/// the device setup and the stable out-of-core sort give. Single-threaded on purpose: with
+/// the device setup and the stable out-of-core sort give. `morton_bits` an axis as
+/// `SetupConfig::morton_bits_per_axis`. Single-threaded on purpose: with
 /// `build_reference_tree` it is the paper's CPU baseline (Table 2).
-inline ReferenceInput prepare_reference_input(const TriangleView& view) {
+inline ReferenceInput prepare_reference_input(const TriangleView& view,
+                                              std::uint32_t morton_bits = morton_bits_per_axis) {
   const std::uint64_t n = view.triangle_count;
   ReferenceInput in;
   std::vector<Aabb> boxes(n);
@@ -156,7 +158,7 @@ inline ReferenceInput prepare_reference_input(const TriangleView& view) {
     in.bounds.grow(boxes[t]);
     in.centroid_bounds.grow(triangle_centroid(boxes[t]));
   }
-  const MortonQuantizer quantizer = MortonQuantizer::of(in.centroid_bounds);
+  const MortonQuantizer quantizer = MortonQuantizer::of(in.centroid_bounds, morton_bits);
   std::vector<std::pair<std::uint64_t, std::uint64_t>> keyed(n);
   for (std::uint64_t t = 0; t < n; ++t) keyed[t] = {morton60(triangle_centroid(boxes[t]), quantizer), t};
   std::sort(keyed.begin(), keyed.end());

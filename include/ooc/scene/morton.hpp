@@ -18,14 +18,19 @@ inline constexpr std::uint32_t morton_bits_per_axis = 20;
 inline constexpr std::uint32_t morton_cells = 1u << morton_bits_per_axis;
 
 /// Maps centroids to integer cells: cell = floor((c - lo) * cells / (hi - lo)), clamped.
-/// Plain data, passed to kernels by value.
+/// A coarser grid of 2^b cells an axis (b < 20: a speed/quality knob, issue 8) keeps the
+/// 60-bit layout: a cell's low 20 - b bits are cleared, so codes of one coarse cell are
+/// equal and the tree splits them by count. Plain data, passed to kernels by value.
 struct MortonQuantizer {
   double lo[3];     ///< Centroid bounds' smallest corner.
   double scale[3];  ///< cells / extent, or 0 for an axis with zero extent.
+  std::uint32_t keep_mask = morton_cells - 1;  ///< The cell bits kept (the top b of 20).
 
   /// The quantizer of `centroid_bounds` (an empty box quantizes everything to cell 0).
-  OOC_HD static MortonQuantizer of(const Aabb& centroid_bounds) {
+  OOC_HD static MortonQuantizer of(const Aabb& centroid_bounds, std::uint32_t bits_per_axis = morton_bits_per_axis) {
     MortonQuantizer q;
+    const std::uint32_t bits = bits_per_axis < 1 ? 1 : (bits_per_axis > morton_bits_per_axis ? morton_bits_per_axis : bits_per_axis);
+    q.keep_mask = (morton_cells - 1) & ~((1u << (morton_bits_per_axis - bits)) - 1u);
     for (int a = 0; a < 3; ++a) {
       double lo = centroid_bounds.lo[a], hi = centroid_bounds.hi[a];
       double extent = hi - lo;  // exact enough in double, never overflows for floats
@@ -35,12 +40,12 @@ struct MortonQuantizer {
     }
     return q;
   }
-  /// Cell of coordinate `c` on `axis`, in [0, 2^20 - 1].
+  /// Cell of coordinate `c` on `axis`, in [0, 2^20 - 1] (low bits cleared on a coarser grid).
   OOC_HD std::uint32_t cell(float c, int axis) const {
     double t = (double(c) - lo[axis]) * scale[axis];
     if (!(t > 0.0)) return 0;  // below, on the lower bound, or NaN
-    if (t >= double(morton_cells - 1)) return morton_cells - 1;
-    return std::uint32_t(t);
+    if (t >= double(morton_cells - 1)) return (morton_cells - 1) & keep_mask;
+    return std::uint32_t(t) & keep_mask;
   }
 };
 
@@ -66,8 +71,9 @@ OOC_HD inline std::uint64_t morton60(const Vec3f& c, const MortonQuantizer& q) {
 }
 
 /// Scalar reference for tests: the same quantization, interleaved one bit at a time.
-inline std::uint64_t morton60_reference(const Vec3f& c, const Aabb& centroid_bounds) {
-  MortonQuantizer q = MortonQuantizer::of(centroid_bounds);
+inline std::uint64_t morton60_reference(const Vec3f& c, const Aabb& centroid_bounds,
+                                        std::uint32_t bits_per_axis = morton_bits_per_axis) {
+  MortonQuantizer q = MortonQuantizer::of(centroid_bounds, bits_per_axis);
   std::uint32_t cells[3] = {q.cell(c.x, 0), q.cell(c.y, 1), q.cell(c.z, 2)};
   std::uint64_t code = 0;
   for (int bit = int(morton_bits_per_axis) - 1; bit >= 0; --bit)

@@ -179,6 +179,8 @@ struct SetupConfig {
   std::uint64_t min_resident_bucket = 65536;
   bool boxes = true;      ///< Produce each triangle's box.
   bool centroids = true;  ///< Produce each triangle's centroid.
+  /// Morton grid bits an axis (§5: 20; 10 or 16 make coarser codes, see MortonQuantizer).
+  std::uint32_t morton_bits_per_axis = ooc::morton_bits_per_axis;
 };
 
 /// Where the setup stage writes its per-triangle results (host arrays of triangle_count
@@ -432,7 +434,7 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   // Pass 2: boxes, centroids and codes, bucket by bucket. Streamed, it starts with pass 1's
   // last bucket, still on the device, then goes from the first; each triangle's results
   // depend on it alone, so the order changes nothing but the traffic.
-  const MortonQuantizer quantizer = MortonQuantizer::of(result.centroid_bounds);
+  const MortonQuantizer quantizer = MortonQuantizer::of(result.centroid_bounds, config.morton_bits_per_axis);
   DeviceSpan<Aabb> boxes{};
   DeviceSpan<Vec3f> centroids{};
   if (want_boxes) boxes = scope.template allocate<Aabb>(bucket, "setup.boxes");

@@ -23,6 +23,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 
 #include "ooc/config.hpp"
 #include "ooc/scene/aabb.hpp"
@@ -46,7 +47,11 @@ OOC_HD constexpr float rounding_gamma(int n) {
 struct BoxRay {
   Vec3f origin;    ///< Ray origin.
   Vec3f inverse;   ///< 1 / direction, per axis; ±inf (the direction's sign) for a zero component.
-  bool negative[3];  ///< Sign bit of each direction component: the near slab is `hi` on such an axis.
+  /// Index of each axis's near bound in a box read as 6 floats (lo.x, lo.y, lo.z, hi.x,
+  /// hi.y, hi.z): `axis + 3` where the direction's sign bit is set, else `axis`; the far
+  /// bound is at `far[axis]`. Ray-constant offsets spare a select per bound in the loop.
+  int near[3];
+  int far[3];   ///< Index of each axis's far bound (the other one).
 };
 
 /// The slab-test values of `ray`.
@@ -55,9 +60,11 @@ OOC_HD inline BoxRay make_box_ray(const Ray& ray) {
   r.origin = ray.origin;
   // 1 / ±0 is ±inf in IEEE arithmetic, which is what the slab test wants (Ize §3).
   r.inverse = {1.0f / ray.direction.x, 1.0f / ray.direction.y, 1.0f / ray.direction.z};
-  r.negative[0] = std::signbit(ray.direction.x);
-  r.negative[1] = std::signbit(ray.direction.y);
-  r.negative[2] = std::signbit(ray.direction.z);
+  const bool neg[3] = {std::signbit(ray.direction.x), std::signbit(ray.direction.y), std::signbit(ray.direction.z)};
+  for (int a = 0; a < 3; ++a) {
+    r.near[a] = neg[a] ? a + 3 : a;
+    r.far[a] = neg[a] ? a : a + 3;
+  }
   return r;
 }
 
@@ -67,12 +74,14 @@ OOC_HD inline BoxRay make_box_ray(const Ray& ray) {
 /// from 0 * inf (the ray lies in a slab's plane) is ignored, i.e. counts as inside.
 OOC_HD OOC_FORCE_INLINE bool intersect_box(const BoxRay& r, const Aabb& box, float tmin, float tmax, float& tnear) {
   constexpr float far_scale = 1.0f + 2.0f * rounding_gamma(3);
-  const float x0 = ((r.negative[0] ? box.hi.x : box.lo.x) - r.origin.x) * r.inverse.x;
-  const float x1 = ((r.negative[0] ? box.lo.x : box.hi.x) - r.origin.x) * r.inverse.x * far_scale;
-  const float y0 = ((r.negative[1] ? box.hi.y : box.lo.y) - r.origin.y) * r.inverse.y;
-  const float y1 = ((r.negative[1] ? box.lo.y : box.hi.y) - r.origin.y) * r.inverse.y * far_scale;
-  const float z0 = ((r.negative[2] ? box.hi.z : box.lo.z) - r.origin.z) * r.inverse.z;
-  const float z1 = ((r.negative[2] ? box.lo.z : box.hi.z) - r.origin.z) * r.inverse.z * far_scale;
+  float b[6];
+  std::memcpy(b, &box, sizeof b);  // the box as 6 floats, without type punning
+  const float x0 = (b[r.near[0]] - r.origin.x) * r.inverse.x;
+  const float x1 = (b[r.far[0]] - r.origin.x) * r.inverse.x * far_scale;
+  const float y0 = (b[r.near[1]] - r.origin.y) * r.inverse.y;
+  const float y1 = (b[r.far[1]] - r.origin.y) * r.inverse.y * far_scale;
+  const float z0 = (b[r.near[2]] - r.origin.z) * r.inverse.z;
+  const float z1 = (b[r.far[2]] - r.origin.z) * r.inverse.z * far_scale;
   // Written `candidate > current ? candidate : current`: a NaN candidate loses.
   float tn = tmin, tf = tmax;
   tn = x0 > tn ? x0 : tn;
@@ -89,7 +98,7 @@ OOC_HD OOC_FORCE_INLINE bool intersect_box(const BoxRay& r, const Aabb& box, flo
 /// runs most along becomes z (kz), the other two x and y (swapped when the ray runs along
 /// -z, keeping the winding), and the shear (sx, sy) and scale sz map the ray to +z.
 struct WatertightRay {
-  Vec3f origin;  ///< Ray origin.
+  Vec3f origin;  ///< Ray origin, permuted: (origin[kx], origin[ky], origin[kz]).
   int kx;        ///< Axis that becomes x.
   int ky;        ///< Axis that becomes y.
   int kz;        ///< Axis of the largest |direction| component.
@@ -101,7 +110,6 @@ struct WatertightRay {
 /// The watertight-test values of `ray` (direction not all zero).
 OOC_HD inline WatertightRay make_watertight_ray(const Ray& ray) {
   WatertightRay w;
-  w.origin = ray.origin;
   const float ax = std::fabs(ray.direction.x), ay = std::fabs(ray.direction.y), az = std::fabs(ray.direction.z);
   w.kz = ax > ay ? (ax > az ? 0 : 2) : (ay > az ? 1 : 2);
   w.kx = w.kz == 2 ? 0 : w.kz + 1;
@@ -111,6 +119,7 @@ OOC_HD inline WatertightRay make_watertight_ray(const Ray& ray) {
     w.kx = w.ky;
     w.ky = t;
   }
+  w.origin = {ray.origin[w.kx], ray.origin[w.ky], ray.origin[w.kz]};
   w.sx = ray.direction[w.kx] / ray.direction[w.kz];
   w.sy = ray.direction[w.ky] / ray.direction[w.kz];
   w.sz = 1.0f / ray.direction[w.kz];
@@ -128,6 +137,7 @@ struct RayPrecomputed {
 OOC_HD inline RayPrecomputed precompute_ray(const Ray& ray) {
   return RayPrecomputed{make_box_ray(ray), make_watertight_ray(ray), ray.direction};
 }
+static_assert(sizeof(Aabb) == 6 * sizeof(float) && sizeof(Vec3f) == 3 * sizeof(float), "boxes read as float arrays");
 
 /// A ray/triangle hit: distance and the barycentric weights of the second and third
 /// corners (u, v), as `Hit` stores them.
@@ -142,10 +152,15 @@ struct TriangleHit {
 /// through an edge or vertex shared by two triangles hit at least one of them.
 OOC_HD OOC_FORCE_INLINE bool intersect_triangle_watertight(const WatertightRay& r, const Vec3f& a, const Vec3f& b,
                                                            const Vec3f& c, float tmin, float tmax, TriangleHit& hit) {
-  // Corners relative to the origin, then sheared into ray space (z along the ray).
-  const float ax0 = a[r.kx] - r.origin[r.kx], ay0 = a[r.ky] - r.origin[r.ky], az0 = a[r.kz] - r.origin[r.kz];
-  const float bx0 = b[r.kx] - r.origin[r.kx], by0 = b[r.ky] - r.origin[r.ky], bz0 = b[r.kz] - r.origin[r.kz];
-  const float cx0 = c[r.kx] - r.origin[r.kx], cy0 = c[r.ky] - r.origin[r.ky], cz0 = c[r.kz] - r.origin[r.kz];
+  // Corners relative to the origin, then sheared into ray space (z along the ray). The
+  // corners are read as float arrays so the ray's axes index them without selects.
+  float pa[3], pb[3], pc[3];
+  std::memcpy(pa, &a, sizeof pa);
+  std::memcpy(pb, &b, sizeof pb);
+  std::memcpy(pc, &c, sizeof pc);
+  const float ax0 = pa[r.kx] - r.origin.x, ay0 = pa[r.ky] - r.origin.y, az0 = pa[r.kz] - r.origin.z;
+  const float bx0 = pb[r.kx] - r.origin.x, by0 = pb[r.ky] - r.origin.y, bz0 = pb[r.kz] - r.origin.z;
+  const float cx0 = pc[r.kx] - r.origin.x, cy0 = pc[r.ky] - r.origin.y, cz0 = pc[r.kz] - r.origin.z;
   const float ax = ax0 - r.sx * az0, ay = ay0 - r.sy * az0;
   const float bx = bx0 - r.sx * bz0, by = by0 - r.sy * bz0;
   const float cx = cx0 - r.sx * cz0, cy = cy0 - r.sy * cz0;

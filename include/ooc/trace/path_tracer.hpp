@@ -68,13 +68,17 @@ struct SunConfig {
   Vec3f irradiance{1.6f, 1.45f, 1.2f};   ///< Irradiance on a surface facing the sun; zero turns the sun off.
 };
 
-/// A point light at the eye, so that a camera inside a closed scene (the paper's scenes are
-/// inside boxes, §7), where neither sky nor sun reach, still sees a lit image without
-/// setup. Its intensity is set as the irradiance it gives at the camera's target distance,
-/// so the default suits any scene scale; irradiance falls with the squared distance,
-/// clamped at `radius` (a fraction of the target distance) so that it stays finite.
+/// A point light at the eye that shines forward, like a camera's flash, so that a camera
+/// inside a closed scene (the paper's scenes are inside boxes, §7), where neither sky nor
+/// sun reach, still sees a lit image without setup. Its intensity is set as the irradiance
+/// it gives at the camera's target distance, so the default suits any scene scale.
+/// Emission has a cosine lobe around the view direction (full along it, none behind the
+/// eye): a camera backed against a wall does not light that wall, whose bright patch would
+/// otherwise fill the image with the noise of its reflections. Irradiance falls with the
+/// squared distance, clamped at `radius` (a fraction of the target distance) so that it
+/// stays finite.
 struct CameraLightConfig {
-  float irradiance = 0.5f;   ///< Irradiance at the target distance, facing the light; 0 turns it off.
+  float irradiance = 1.0f;   ///< Irradiance at the target distance, facing the light; 0 turns it off.
   float radius = 1e-3f;      ///< Distance (fraction of the target distance) within which the falloff stops.
 };
 
@@ -170,6 +174,7 @@ struct ShadeParams {
   Vec3f sun_irradiance;
   std::uint32_t sun_on;            // irradiance not zero
   Vec3f camera_light_position;
+  Vec3f camera_light_forward;      // unit view direction: the emission lobe's axis
   float camera_light_intensity;    // irradiance * distance^2
   float camera_light_min_d2;       // squared clamp radius
   std::uint32_t bounces;
@@ -307,9 +312,11 @@ struct ShadeKernel {
     }
     const Vec3f to_light = sub(params.camera_light_position, origin);
     const float d2 = dot(to_light, to_light);
-    const float cos_cam = d2 > 0.0f ? dot(normal, to_light) / std::sqrt(d2) : 0.0f;
-    if (params.camera_light_intensity > 0.0f && cos_cam > 0.0f && std::isfinite(d2)) {
-      const float e = params.camera_light_intensity / std::fmax(d2, params.camera_light_min_d2);
+    const float inv_d = d2 > 0.0f ? 1.0f / std::sqrt(d2) : 0.0f;
+    const float cos_cam = dot(normal, to_light) * inv_d;              // at the surface
+    const float cos_emit = -dot(params.camera_light_forward, to_light) * inv_d;  // at the light
+    if (params.camera_light_intensity > 0.0f && cos_cam > 0.0f && cos_emit > 0.0f && std::isfinite(d2)) {
+      const float e = params.camera_light_intensity * cos_emit / std::fmax(d2, params.camera_light_min_d2);
       const Vec3f light = scale(weight, e * cos_cam * inv_pi);
       if (is_finite(light)) {  // a zero clamp radius and a point at the eye would overflow
         shadow_light[2 * i + 1] = light;
@@ -462,6 +469,7 @@ class PathTracer {
     params_.sun_irradiance = sun_on ? config_.sun.irradiance : Vec3f{0.0f, 0.0f, 0.0f};
     params_.sun_on = sun_on ? 1u : 0u;
     params_.camera_light_position = camera.eye;
+    params_.camera_light_forward = frame_.forward;
     params_.camera_light_intensity = config_.camera_light.irradiance * focus * focus;
     params_.camera_light_min_d2 = (config_.camera_light.radius * focus) * (config_.camera_light.radius * focus);
     params_.bounces = config_.bounces;
