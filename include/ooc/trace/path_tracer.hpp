@@ -65,7 +65,7 @@ struct SkyConfig {
 /// visible to camera or bounce rays (a delta light cannot be hit).
 struct SunConfig {
   Vec3f direction{0.45f, 0.80f, 0.40f};  ///< Towards the sun (any length but zero).
-  Vec3f irradiance{1.6f, 1.45f, 1.2f};   ///< Irradiance on a surface facing the sun; zero turns the sun off.
+  Vec3f irradiance{1.3f, 1.2f, 1.0f};    ///< Irradiance on a surface facing the sun; zero turns the sun off.
 };
 
 /// A point light at the eye that shines forward, like a camera's flash, so that a camera
