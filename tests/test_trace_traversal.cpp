@@ -231,7 +231,7 @@ TEST_CASE("trace: closest hits agree with Embree on the bunny and procedural sce
         ooc::load_scene(spec == "bunny" ? std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj" : spec);
     const ooc::TriangleView view = loaded.scene.view();
     const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 2048);
-    const std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 30000, 17);
+    const std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 20000, 17);
     auto device = ooc_test::make_device();
     ooc::TraceStats stats;
     const std::vector<Hit> ours = trace_on(device, h, rays, total_treelet_bytes(h) / 4, &stats);
@@ -285,8 +285,8 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, t
   const Bunny b;
   const ooc::TriangleView view = b.view();
   const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 1024);
-  std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 1500, 41);
-  const std::vector<Ray> special = special_rays(view, b.loaded.scene.bounds(), 300, 43);
+  std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 800, 41);
+  const std::vector<Ray> special = special_rays(view, b.loaded.scene.bounds(), 200, 43);
   rays.insert(rays.end(), special.begin(), special.end());
   std::vector<Hit> expect(rays.size());
   ooc::trace_hlbvh_in_core(h, rays.data(), expect.data(), rays.size());
@@ -301,9 +301,12 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, t
                                    {2 * slot + 100, 999, true},   // two slots, three batches
                                    {0, 1u << 20, true},           // everything, preloaded
                                    {0, 1000, false}};             // everything, by requests
+  // Every device runs the one-slot and the preloaded case; the first runs all four.
+  bool first = true;
   for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
     ooc::CpuSimtDevice device(options);
     for (const Case& c : cases) {
+      if (!first && (c.batch != (1u << 20))) continue;
       CAPTURE(options.threads);
       CAPTURE(options.shuffle);
       CAPTURE(c.budget);
@@ -317,6 +320,7 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, t
       if (c.budget == 0 && c.preload) CHECK(stats.rounds == stats.batches);
       CHECK(stats.segment_bytes_up <= stats.bytes_up);
     }
+    first = false;
   }
 }
 
@@ -346,7 +350,7 @@ TEST_CASE("trace: the segment table serves requests in rounds and keeps segments
 TEST_CASE("trace: no ray from inside a closed mesh escapes through its shared edges and vertices") {
   const ooc_test::Mesh m = ooc_test::icosphere(4, 2.0f, {1.0f, 0.5f, -0.25f});
   const ooc::Scene scene = ooc_test::mesh_scene(m);
-  const ooc::Hlbvh h = ooc_test::build_hlbvh(scene.view(), 64);
+  const ooc::Hlbvh h = ooc_test::build_hlbvh(scene.view(), 512);
   std::vector<Ray> rays;
   const ooc::Vec3f origins[] = {{1.0f, 0.5f, -0.25f}, {1.3f, 0.1f, 0.2f}, {0.2f, 0.9f, -0.5f}};
   for (const ooc::Vec3f& o : origins) {

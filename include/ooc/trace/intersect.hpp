@@ -14,7 +14,10 @@
 ///   scaled once so that it runs along +z; the three 2D edge functions of a triangle are
 ///   then exact in sign up to their shared rounding, so two triangles sharing an edge
 ///   never both miss a ray through it; an edge function that rounds to zero is recomputed
-///   in double, as the paper does.
+///   in double, as the paper does. So is one that is not a normal float (products of
+///   coordinates beyond ~1e19 overflow, below ~1e-19 they underflow), and then the rest of
+///   the test runs in double too, where products of floats are exact: a scene scaled to
+///   1e30 or 1e-30 hits as the unscaled one does (tests/test_extremes.cpp).
 /// - `TriangleTest::fast`: Möller–Trumbore, fewer operations but not watertight: rays
 ///   through shared edges and vertices can slip between triangles (tests measure how often).
 ///
@@ -147,6 +150,34 @@ struct TriangleHit {
   float v;  ///< Weight of corner 2.
 };
 
+namespace detail {
+
+/// The watertight test from the sheared corners on, in double: float products of float
+/// inputs are exact in double and cannot overflow or underflow there, so the edge
+/// functions' signs are exact (the same signs the float test finds whenever its edge
+/// functions are normal floats: a rounded product keeps the order of the exact ones, so a
+/// float edge function is either of the exact sign or zero), and t, u, v are rounded once.
+OOC_HD inline bool watertight_in_double(const WatertightRay& r, float ax, float ay, float az0, float bx, float by,
+                                        float bz0, float cx, float cy, float cz0, float tmin, float tmax,
+                                        TriangleHit& hit) {
+  const double u = double(cx) * double(by) - double(cy) * double(bx);
+  const double v = double(ax) * double(cy) - double(ay) * double(cx);
+  const double w = double(bx) * double(ay) - double(by) * double(ax);
+  if ((u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0)) return false;
+  const double det = u + v + w;
+  if (det == 0.0) return false;
+  const double sz = r.sz;
+  const float t = float((u * (sz * az0) + v * (sz * bz0) + w * (sz * cz0)) / det);
+  // A t beyond float range is no hit a float ray can report.
+  if (!(t >= tmin && t <= tmax) || !std::isfinite(t)) return false;
+  hit.t = t;
+  hit.u = float(v / det);
+  hit.v = float(w / det);
+  return true;
+}
+
+}  // namespace detail
+
 /// The watertight test (Woop, Benthin, Wald 2013) of the ray against triangle (a, b, c):
 /// true when it hits with t in [tmin, tmax]. Two-sided (no back-face culling). Rays
 /// through an edge or vertex shared by two triangles hit at least one of them.
@@ -169,19 +200,20 @@ OOC_HD OOC_FORCE_INLINE bool intersect_triangle_watertight(const WatertightRay& 
   float v = ax * cy - ay * cx;
   float w = bx * ay - by * ax;
   // An edge function that rounds to zero is recomputed in double: its sign then decides
-  // between the two triangles sharing the edge consistently (Woop et al. §3.3).
-  if (u == 0.0f || v == 0.0f || w == 0.0f) {
-    u = float(double(cx) * double(by) - double(cy) * double(bx));
-    v = float(double(ax) * double(cy) - double(ay) * double(cx));
-    w = float(double(bx) * double(ay) - double(by) * double(ax));
-  }
+  // between the two triangles sharing the edge consistently (Woop et al. §3.3). So is one
+  // that overflowed (inf, or NaN from inf - inf) or underflowed (subnormal: the products
+  // lost their precision), and the rest of the test with it.
+  if (!(std::isnormal(u) && std::isnormal(v) && std::isnormal(w)))
+    return detail::watertight_in_double(r, ax, ay, az0, bx, by, bz0, cx, cy, cz0, tmin, tmax, hit);
   if ((u < 0.0f || v < 0.0f || w < 0.0f) && (u > 0.0f || v > 0.0f || w > 0.0f)) return false;
   const float det = u + v + w;
-  if (det == 0.0f) return false;
   const float az = r.sz * az0, bz = r.sz * bz0, cz = r.sz * cz0;
   const float scaled_t = u * az + v * bz + w * cz;
   const float inv_det = 1.0f / det;
   const float t = scaled_t * inv_det;
+  // The edge functions' signs were right, but their sum or the t numerator overflowed.
+  if (!std::isfinite(t))
+    return detail::watertight_in_double(r, ax, ay, az0, bx, by, bz0, cx, cy, cz0, tmin, tmax, hit);
   if (!(t >= tmin && t <= tmax)) return false;
   hit.t = t;
   hit.u = v * inv_det;
