@@ -13,7 +13,7 @@
 //             1 = diffuse bounce (from the primary hits, cosine-distributed about the normal)
 //
 // Counters: rays/s (the Mrays/s figure), x_embree (this rate over Embree's on the same rays,
-// measured once per process), rounds, segment uploads and bytes up per frame (one frame =
+// Embree timed again right before each run), rounds, segment uploads and bytes up per frame (one frame =
 // one call over all rays; treelets stay resident from frame to frame, as in a render),
 // resident device bytes. Hierarchies: the reference tree (leaf size 1) in the HLBVH layout
 // at the paper's large-root threshold (16384), built once per process.
@@ -52,7 +52,6 @@ struct BenchScene {
   ooc::Hlbvh hlbvh;
   std::unique_ptr<ooc_test::EmbreeTracer> embree;
   std::vector<ooc::Ray> rays[2];  // primary, bounce
-  double embree_rate[2] = {0, 0};
 };
 
 /// Diffuse bounce rays from the primary hits: origin nudged off the surface along the
@@ -131,7 +130,6 @@ const BenchScene& scene_of(std::int64_t which) {
   const ooc::Aabb& b = s.scene.bounds();
   const float extent = std::fmax(std::fmax(b.hi.x - b.lo.x, b.hi.y - b.lo.y), b.hi.z - b.lo.z);
   s.rays[1] = bounce_rays(s.rays[0], hits, 1e-4f * extent);
-  for (int k = 0; k < 2; ++k) s.embree_rate[k] = embree_rate(s, s.rays[k]);
   return s;
 }
 
@@ -147,6 +145,9 @@ void BM_trace(benchmark::State& state) {
                   : tracer == 2 ? " ooc-device-in-core"
                   : tracer == 3 ? " ooc-budget-1/4"
                                 : " ooc-budget-1/16"));
+  // Embree's rate on the same rays, timed again just before this run: on a shared
+  // machine the load drifts, and a ratio is only worth something from one period.
+  const double embree = tracer == 0 ? 0.0 : embree_rate(s, rays);
   double rounds = 0, uploads = 0, bytes_up = 0, resident = 0;
   std::uint64_t frames = 0;
   double start = omp_get_wtime();  // reset just before each timed loop
@@ -202,9 +203,9 @@ void BM_trace(benchmark::State& state) {
     state.counters["slots"] = double(stats.slots);
   }
   state.counters["rays"] = benchmark::Counter(double(rays.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
-  state.counters["x_embree"] =
-      double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start) / s.embree_rate[state.range(2)];
-  state.counters["embree_rays_per_s"] = s.embree_rate[state.range(2)];
+  const double own = double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start);
+  state.counters["x_embree"] = tracer == 0 ? 1.0 : own / embree;
+  state.counters["embree_rays_per_s"] = tracer == 0 ? own : embree;
   state.counters["treelets"] = double(s.hlbvh.treelets.size());
   state.counters["triangles"] = double(s.hlbvh.primitive_count);
 }
