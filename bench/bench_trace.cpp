@@ -9,6 +9,7 @@
 //             2 = ooc out-of-core tracer on the CPU SIMT device, budget = every treelet (in-core)
 //             3 = the same at segment budget = 1/4 of the total treelet bytes
 //             4 = the same at 1/16
+//             5, 6 = 1/4 and 1/16 serving the most requested treelets first (ServeOrder)
 //     rays    0 = primary (pinhole camera, 512 x 384, pixel centres)
 //             1 = diffuse bounce (from the primary hits, cosine-distributed about the normal)
 //
@@ -144,7 +145,9 @@ void BM_trace(benchmark::State& state) {
                   : tracer == 1 ? " ooc-host-in-core"
                   : tracer == 2 ? " ooc-device-in-core"
                   : tracer == 3 ? " ooc-budget-1/4"
-                                : " ooc-budget-1/16"));
+                  : tracer == 4 ? " ooc-budget-1/16"
+                  : tracer == 5 ? " ooc-budget-1/4-most-requested"
+                                : " ooc-budget-1/16-most-requested"));
   // Embree's rate on the same rays, timed again just before this run: on a shared
   // machine the load drifts, and a ratio is only worth something from one period.
   const double embree = tracer == 0 ? 0.0 : embree_rate(s, rays);
@@ -173,7 +176,8 @@ void BM_trace(benchmark::State& state) {
     ooc::TracerConfig config;
     // A budget below one slot is raised to one slot (the bunny's 7 treelets at 1/16).
     const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(s.hlbvh);
-    const std::uint64_t asked = tracer == 3 ? total / 4 : total / 16;
+    const std::uint64_t asked = (tracer == 3 || tracer == 5) ? total / 4 : total / 16;
+    config.serve_order = tracer >= 5 ? ooc::ServeOrder::most_requested : ooc::ServeOrder::ascending_id;
     config.segment_budget_bytes = tracer == 2 ? 0 : (asked < least ? least : asked);
     state.counters["budget_fraction"] =
         tracer == 2 ? 1.0 : double(config.segment_budget_bytes) / double(total);
@@ -213,7 +217,7 @@ void BM_trace(benchmark::State& state) {
 }  // namespace
 
 BENCHMARK(BM_trace)
-    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4}, {0, 1}})
+    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6}, {0, 1}})
     ->ArgNames({"scene", "tracer", "rays"})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()

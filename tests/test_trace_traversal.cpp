@@ -170,13 +170,15 @@ void check_against_embree(const ooc::TriangleView& view, const std::vector<Ray>&
 template <class Device>
 std::vector<Hit> trace_on(Device& device, const ooc::Hlbvh& h, const std::vector<Ray>& rays, std::uint64_t budget,
                           ooc::TraceStats* stats = nullptr, ooc::TriangleTest test = ooc::TriangleTest::watertight,
-                          std::uint64_t max_batch = 1u << 20, bool preload = true) {
+                          std::uint64_t max_batch = 1u << 20, bool preload = true,
+                          ooc::ServeOrder order = ooc::ServeOrder::ascending_id) {
   ooc::DeviceArena<Device> arena(device, std::uint64_t(256) << 20);
   ooc::TracerConfig config;
   config.segment_budget_bytes = budget;
   config.triangle_test = test;
   config.max_batch_rays = max_batch;
   config.preload_when_fits = preload;
+  config.serve_order = order;
   ooc::HlbvhTracer<Device> tracer(arena, h, config);
   std::vector<Hit> hits(rays.size());
   tracer.trace(rays.data(), hits.data(), rays.size(), stats);
@@ -296,11 +298,14 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, t
     std::uint64_t budget;
     std::uint64_t batch;
     bool preload;
+    ooc::ServeOrder order;
   };
-  const std::vector<Case> cases = {{slot, 1u << 20, true},        // one slot
-                                   {2 * slot + 100, 999, true},   // two slots, three batches
-                                   {0, 1u << 20, true},           // everything, preloaded
-                                   {0, 1000, false}};             // everything, by requests
+  const auto by_id = ooc::ServeOrder::ascending_id, by_count = ooc::ServeOrder::most_requested;
+  const std::vector<Case> cases = {{slot, 1u << 20, true, by_id},          // one slot
+                                   {2 * slot + 100, 999, true, by_id},     // two slots, three batches
+                                   {3 * slot, 1000, true, by_count},       // three slots, most requested first
+                                   {0, 1u << 20, true, by_id},             // everything, preloaded
+                                   {0, 1000, false, by_count}};            // everything, by requests
   // Every device runs the one-slot and the preloaded case; the first runs all four.
   bool first = true;
   for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
@@ -312,7 +317,7 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, t
       CAPTURE(c.budget);
       ooc::TraceStats stats;
       const std::vector<Hit> got = trace_on(device, h, rays, c.budget, &stats, ooc::TriangleTest::watertight, c.batch,
-                                            c.preload);
+                                            c.preload, c.order);
       bool same = true;
       for (std::size_t i = 0; i < rays.size(); ++i) same = same && ooc_test::same_hit(expect[i], got[i]);
       CHECK(same);

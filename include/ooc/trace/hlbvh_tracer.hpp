@@ -45,6 +45,7 @@ struct TracerConfig {
   /// At least the largest segment (rounded to 256 bytes), else TraceError.
   std::uint64_t segment_budget_bytes = 0;
   TriangleTest triangle_test = TriangleTest::watertight;  ///< Ray/triangle test (watertight by default).
+  ServeOrder serve_order = ServeOrder::ascending_id;     ///< Which requests a round serves first.
   std::uint64_t max_rounds = 1u << 20;                    ///< Last-resort cap on rounds of one batch.
   std::uint64_t max_batch_rays = 1u << 20;                ///< Most rays on the device at once.
   /// When every treelet has a slot, upload them all before the first round (one round a
@@ -151,7 +152,8 @@ class HlbvhTracer {
   /// names the least), ArenaOverflow, or std::length_error (a hierarchy too deep).
   HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
       : arena_(arena), h_(h), config_(config), depths_(checked_depths(h)),
-        table_(arena, h, config.segment_budget_bytes == 0 ? everything_bytes(h) : config.segment_budget_bytes) {
+        table_(arena, h, config.segment_budget_bytes == 0 ? everything_bytes(h) : config.segment_budget_bytes,
+               config.serve_order) {
     top_boxes_ = arena_.template allocate<Aabb>(h.top_boxes.size(), "trace.top_boxes");
     try {
       top_links_ = arena_.template allocate<NodeLink>(h.top_links.size(), "trace.top_links");

@@ -11,7 +11,9 @@
 /// treelet) stay on the device for the whole render.
 ///
 /// Serving policy (`serve`, between rounds): the device table is copied to the host; the
-/// requested treelets are served in ascending treelet id, as many as there are slots; each
+/// requested treelets are served in ascending treelet id (`ServeOrder::ascending_id`, the
+/// default) or most waiting rays first (`most_requested`: the kernel also counts the rays
+/// suspended on each treelet), as many as there are slots; each
 /// goes into the slot a clock hand points at, the hand cycling over the slots in order, so
 /// empty slots fill first and then the segment uploaded longest ago is evicted (FIFO). A
 /// round never evicts a segment it uploaded itself, and a segment that rays did not request
@@ -20,6 +22,7 @@
 /// rays waiting on at least one treelet advance: traversal cannot livelock.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -27,11 +30,20 @@
 
 #include "ooc/bvh/hlbvh.hpp"
 #include "ooc/config.hpp"
+#include "ooc/device/kernel.hpp"
 #include "ooc/memory/arena.hpp"
+#include "ooc/memory/fill_kernels.hpp"
 #include "ooc/memory/page_table.hpp"
 #include "ooc/memory/size.hpp"
 
 namespace ooc {
+
+/// The order in which `SegmentTable::serve` serves a round's requests (results never
+/// depend on it; rounds and traffic do).
+enum class ServeOrder {
+  ascending_id,    ///< Ascending treelet id (default).
+  most_requested,  ///< Most waiting rays first, ties by ascending id: more rays advance per upload.
+};
 
 /// A tracer's error: a budget that cannot hold one segment, a batch that does not fit, a
 /// run past its round cap. The message says what was needed.
@@ -43,6 +55,7 @@ class TraceError : public std::runtime_error {
 /// The device view of a segment table, passed by value to the traversal kernel.
 struct SegmentTableView {
   std::uint32_t* entries;           ///< One entry a treelet (page_entry bits).
+  std::uint32_t* waiting;           ///< Rays waiting on each treelet this round (null: not counted).
   const TreeletSegment* segments;   ///< One descriptor a treelet.
   const std::uint32_t* pool;        ///< The slots, `stride_words` words each.
   std::uint64_t stride_words;       ///< Words of one slot.
@@ -55,6 +68,7 @@ struct SegmentTableView {
     const std::uint32_t e = block.atomic_load(entries + k);
     if (!page_entry::in_core(e)) {
       if (!page_entry::requested(e)) block.atomic_or(entries + k, page_entry::requested_bit);
+      if (waiting != nullptr) block.atomic_add(waiting + k, 1u);
       return false;
     }
     const TreeletSegment s = segments[k];
@@ -92,8 +106,9 @@ class SegmentTable {
   /// The table of `h` with the slots that `budget_bytes` holds, all taken from `arena`
   /// (descriptors uploaded now); throws TraceError naming the least budget when it holds
   /// no slot, and ArenaOverflow when the arena cannot hold the table.
-  SegmentTable(DeviceArena<Device>& arena, const Hlbvh& h, std::uint64_t budget_bytes)
-      : arena_(arena), h_(h), slots_(slots_for(h, budget_bytes)), stride_words_(slot_bytes(h) / 4),
+  SegmentTable(DeviceArena<Device>& arena, const Hlbvh& h, std::uint64_t budget_bytes,
+               ServeOrder order = ServeOrder::ascending_id)
+      : arena_(arena), h_(h), order_(order), slots_(slots_for(h, budget_bytes)), stride_words_(slot_bytes(h) / 4),
         table_(arena, h.treelets.size(), slots_for(h, budget_bytes), "trace.segment_table") {
     if (!h.treelets.empty() && slots_ == 0)
       throw TraceError("ooc: trace: a segment budget of " + std::to_string(budget_bytes) + " bytes (" +
@@ -108,6 +123,16 @@ class SegmentTable {
       arena_.free(segments);
       throw;
     }
+    if (order_ == ServeOrder::most_requested) {
+      try {
+        waiting_ = arena_.template allocate<std::uint32_t>(h.treelets.size(), "trace.segment_waiting");
+      } catch (...) {
+        arena_.free(pool_);
+        arena_.free(segments);
+        throw;
+      }
+      clear_waiting();
+    }
     segments_ = segments;
     arena_.upload(segments_, h.treelets.data(), "trace.segments");
     table_.upload("trace.segment_table");
@@ -116,6 +141,7 @@ class SegmentTable {
   SegmentTable& operator=(const SegmentTable&) = delete;
   /// Returns the descriptors and the pool to the arena.
   ~SegmentTable() {
+    if (waiting_.data != nullptr) arena_.free(waiting_);
     arena_.free(pool_);
     arena_.free(segments_);
   }
@@ -127,6 +153,7 @@ class SegmentTable {
   /// Device bytes the table holds: descriptors, entries and slots (each rounded as the arena does).
   std::uint64_t device_bytes() const {
     return DeviceArena<Device>::template footprint<TreeletSegment>(segments_.size) +
+           (waiting_.data != nullptr ? DeviceArena<Device>::template footprint<std::uint32_t>(waiting_.size) : 0) +
            DeviceArena<Device>::template footprint<std::uint32_t>(table_.pages()) +
            DeviceArena<Device>::template footprint<std::uint32_t>(pool_.size);
   }
@@ -141,7 +168,7 @@ class SegmentTable {
 
   /// The view for kernels.
   SegmentTableView view() const {
-    return SegmentTableView{table_.device_entries().data, segments_.data, pool_.data, stride_words_};
+    return SegmentTableView{table_.device_entries().data, waiting_.data, segments_.data, pool_.data, stride_words_};
   }
 
   /// When every treelet has a slot, uploads those not resident yet (ascending id) and the
@@ -165,14 +192,26 @@ class SegmentTable {
     SegmentServe out;
     table_.download("trace.segment_table");
     std::vector<std::uint32_t>& entries = table_.entries();
+    std::vector<std::uint64_t> requested;
     for (std::uint64_t k = 0; k < entries.size(); ++k) {
       if (!page_entry::requested(entries[k])) continue;
       entries[k] &= ~page_entry::requested_bit;
-      ++out.requests;
-      if (out.served < slots_) {
-        out.bytes += place(k);
-        ++out.served;
-      }
+      requested.push_back(k);
+    }
+    out.requests = requested.size();
+    if (order_ == ServeOrder::most_requested && !requested.empty()) {
+      // Most waiting rays first; a stable sort keeps ascending ids among equal counts.
+      waiting_host_.resize(waiting_.size);
+      arena_.download(waiting_host_.data(), waiting_, "trace.segment_waiting");
+      std::stable_sort(requested.begin(), requested.end(), [this](std::uint64_t a, std::uint64_t b) {
+        return waiting_host_[a] > waiting_host_[b];
+      });
+      clear_waiting();
+    }
+    for (std::uint64_t k : requested) {
+      if (out.served == slots_) break;
+      out.bytes += place(k);
+      ++out.served;
     }
     if (out.requests > 0) table_.upload("trace.segment_table");
     return out;
@@ -192,13 +231,22 @@ class SegmentTable {
     return s.bytes();
   }
 
+  /// Zeroes the device's waiting counts (a fill kernel: no bus traffic).
+  void clear_waiting() {
+    arena_.device().launch("trace.segment_waiting_clear", blocks_for(waiting_.size, FillKernel<std::uint32_t>::block_threads),
+                           FillKernel<std::uint32_t>{waiting_.data, waiting_.size, 0u});
+  }
+
   DeviceArena<Device>& arena_;
   const Hlbvh& h_;
+  ServeOrder order_;
   std::uint64_t slots_;
   std::uint64_t stride_words_;
   PageTable<Device> table_;
   DeviceSpan<TreeletSegment> segments_{};
   DeviceSpan<std::uint32_t> pool_{};
+  DeviceSpan<std::uint32_t> waiting_{};
+  std::vector<std::uint32_t> waiting_host_;
   std::uint64_t hand_ = 0;
 };
 
