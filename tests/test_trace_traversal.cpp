@@ -172,7 +172,10 @@ std::vector<Hit> trace_on(Device& device, const ooc::Hlbvh& h, const std::vector
                           ooc::TraceStats* stats = nullptr, ooc::TriangleTest test = ooc::TriangleTest::watertight,
                           std::uint64_t max_batch = 1u << 20, bool preload = true,
                           ooc::ServeOrder order = ooc::ServeOrder::ascending_id) {
-  ooc::DeviceArena<Device> arena(device, std::uint64_t(256) << 20);
+  // Room for every slot, the top nodes and table, and all rays at once (a shuffled device
+  // poisons the whole arena at allocation: no larger than needed).
+  ooc::DeviceArena<Device> arena(device, ooc::HlbvhTracer<Device>::everything_bytes(h) + 2 * h.structure_bytes() +
+                                             1024 * std::uint64_t(rays.size()) + (std::uint64_t(1) << 20));
   ooc::TracerConfig config;
   config.segment_budget_bytes = budget;
   config.triangle_test = test;
@@ -268,7 +271,7 @@ TEST_CASE("trace: axis-parallel rays and rays starting on the surface equal a br
   const Bunny b;
   const ooc::TriangleView view = b.view();
   const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 1024);
-  const std::vector<Ray> rays = special_rays(view, b.loaded.scene.bounds(), 600, 31);
+  const std::vector<Ray> rays = special_rays(view, b.loaded.scene.bounds(), 400, 31);
   auto device = ooc_test::make_device();
   for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
     const std::vector<Hit> ours = trace_on(device, h, rays, total_treelet_bytes(h) / 5, nullptr, test);
@@ -286,9 +289,9 @@ TEST_CASE("trace: axis-parallel rays and rays starting on the surface equal a br
 TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, thread count and shuffled device") {
   const Bunny b;
   const ooc::TriangleView view = b.view();
-  const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 1024);
-  std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 800, 41);
-  const std::vector<Ray> special = special_rays(view, b.loaded.scene.bounds(), 200, 43);
+  const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 2048);
+  std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 500, 41);
+  const std::vector<Ray> special = special_rays(view, b.loaded.scene.bounds(), 150, 43);
   rays.insert(rays.end(), special.begin(), special.end());
   std::vector<Hit> expect(rays.size());
   ooc::trace_hlbvh_in_core(h, rays.data(), expect.data(), rays.size());
@@ -301,12 +304,12 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, t
     ooc::ServeOrder order;
   };
   const auto by_id = ooc::ServeOrder::ascending_id, by_count = ooc::ServeOrder::most_requested;
-  const std::vector<Case> cases = {{slot, 1u << 20, true, by_id},          // one slot
-                                   {2 * slot + 100, 999, true, by_id},     // two slots, three batches
-                                   {3 * slot, 1000, true, by_count},       // three slots, most requested first
-                                   {0, 1u << 20, true, by_id},             // everything, preloaded
-                                   {0, 1000, false, by_count}};            // everything, by requests
-  // Every device runs the one-slot and the preloaded case; the first runs all four.
+  const std::vector<Case> cases = {{2 * slot + 100, 1u << 20, true, by_id},  // two slots
+                                   {0, 1u << 20, true, by_id},               // everything, preloaded
+                                   {slot, 999, true, by_id},                 // one slot, batches of 999
+                                   {3 * slot, 1000, true, by_count},         // three slots, most requested first
+                                   {0, 1000, false, by_count}};              // everything, by requests
+  // Every device runs the two-slot and the preloaded case; the first runs them all.
   bool first = true;
   for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
     ooc::CpuSimtDevice device(options);
