@@ -217,6 +217,23 @@ TEST_CASE("normalize_or_zero gives a unit vector for every finite nonzero input,
   }
 }
 
+TEST_CASE("offset_ray_origin moves along the normal by a fixed fraction of the magnitude, at any scale") {
+  for (float scale : {1.0f, 1e7f, 1e-20f, 7.9e-31f /* 2^-100 */, 1e30f}) {
+    const Vec3f p{0.3f * scale, -0.2f * scale, 0.1f * scale};
+    const Vec3f n{0.0f, 0.6f, -0.8f};
+    const Vec3f o = ooc::offset_ray_origin(p, n, scale);
+    const float moved = ooc::render_math::length(ooc::render_math::sub(o, p));
+    INFO("scale " << scale);
+    CHECK(moved > 0.5f * 7.62939453125e-6f * scale);  // enough to clear the hit point's error
+    CHECK(moved < 2.0f * 7.62939453125e-6f * scale);  // and small against the scene
+    CHECK(o.x == p.x);                                  // along the normal only
+    CHECK(o.y > p.y);
+    CHECK(o.z < p.z);
+  }
+  const Vec3f zero = ooc::offset_ray_origin({0, 0, 0}, {0, 0, 1}, 0.0f);
+  CHECK(zero.z > 0.0f);  // nonzero even at the origin
+}
+
 TEST_CASE("frame_scene puts the whole bounds inside the view, and not far beyond") {
   const ooc::Aabb boxes[] = {
       {{0, 0, 0}, {1, 1, 1}},       {{-3, 2, 5}, {10, 2.5f, 6}},   {{0, 0, 0}, {100, 0, 1}},

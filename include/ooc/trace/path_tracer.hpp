@@ -121,9 +121,10 @@ struct FrameStats {
 /// derive the point from barycentrics and offset each coordinate by ulps of itself; here
 /// the point is origin + t * direction (the Hit carries no position), whose error grows
 /// with |origin| + |t * direction|, hence `magnitude`, and the offset is one vector along
-/// the normal. A tiny absolute floor keeps the offset nonzero at the origin.
+/// the normal. The smallest normal float as a floor keeps the offset nonzero at the origin
+/// without mattering for any scene scale (a scene 2^-100 units wide still gets 2^-17 of it).
 OOC_HD inline Vec3f offset_ray_origin(const Vec3f& p, const Vec3f& n, float magnitude) {
-  const float delta = 7.62939453125e-6f * magnitude + 1e-30f;  // 2^-17
+  const float delta = 7.62939453125e-6f * magnitude + 1.17549435e-38f;  // 2^-17, and FLT_MIN
   return {p.x + delta * n.x, p.y + delta * n.y, p.z + delta * n.z};
 }
 
