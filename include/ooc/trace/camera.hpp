@@ -34,8 +34,14 @@ OOC_HD inline float dot(const Vec3f& a, const Vec3f& b) { return a.x * b.x + a.y
 OOC_HD inline Vec3f cross(const Vec3f& a, const Vec3f& b) {
   return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
 }
-/// Euclidean length.
-OOC_HD inline float length(const Vec3f& a) { return std::sqrt(dot(a, a)); }
+/// Euclidean length. When the squared length overflows (components beyond ~1e19) or
+/// underflows toward subnormals, it is recomputed in double, where neither happens for
+/// float components: a box at 1e30 still has a finite diagonal.
+OOC_HD inline float length(const Vec3f& a) {
+  const float d = dot(a, a);
+  if (std::isfinite(d) && d >= 1e-30f) return std::sqrt(d);
+  return float(std::sqrt(double(a.x) * a.x + double(a.y) * a.y + double(a.z) * a.z));
+}
 /// True when every component is finite.
 OOC_HD inline bool is_finite(const Vec3f& a) { return std::isfinite(a.x) && std::isfinite(a.y) && std::isfinite(a.z); }
 /// `a` scaled to unit length, or the zero vector when `a` is zero or not finite (callers

@@ -152,14 +152,41 @@ struct TriangleHit {
 
 namespace detail {
 
+/// Cancellation in t's numerator u az + v bz + w cz beyond which t is recomputed from the
+/// triangle's plane in double (`plane_t_in_double`): the numerator interpolates the
+/// corners' depths, so a triangle much larger than t (a ground quad 1e6 across under a
+/// camera 1 unit above it) leaves t with an error of ~eps times its corners' depths, not
+/// times t. Below the ratio, t's relative error is at most ~ratio * 3 eps (~5e-5).
+inline constexpr float watertight_cancellation_ratio = 256.0f;
+
+/// t of the ray through the plane of (a, b, c), in double from the corners as given:
+/// dot(a - o, n) / dot(D, n), n = (b - a) x (c - a), with D = direction * sz = (sx, sy, 1)
+/// on axes (kx, ky, kz), so t = that ratio times sz. Differences of floats are exact in
+/// double and their products nearly so: t is then as accurate as the ray's own rounding
+/// (sx, sy, sz), whatever the triangle's size. `fallback` when the ray runs in the plane.
+OOC_HD inline float plane_t_in_double(const WatertightRay& r, const Vec3f& a, const Vec3f& b, const Vec3f& c,
+                                      float fallback) {
+  const int k[3] = {r.kx, r.ky, r.kz};
+  double p[3], e1[3], e2[3];
+  for (int i = 0; i < 3; ++i) {
+    p[i] = double(a[k[i]]) - double(r.origin[i]);  // the origin is stored permuted
+    e1[i] = double(b[k[i]]) - double(a[k[i]]);
+    e2[i] = double(c[k[i]]) - double(a[k[i]]);
+  }
+  const double n0 = e1[1] * e2[2] - e1[2] * e2[1], n1 = e1[2] * e2[0] - e1[0] * e2[2], n2 = e1[0] * e2[1] - e1[1] * e2[0];
+  const double dn = double(r.sx) * n0 + double(r.sy) * n1 + n2;
+  if (dn == 0.0) return fallback;
+  return float((p[0] * n0 + p[1] * n1 + p[2] * n2) / dn * double(r.sz));
+}
+
 /// The watertight test from the sheared corners on, in double: float products of float
 /// inputs are exact in double and cannot overflow or underflow there, so the edge
 /// functions' signs are exact (the same signs the float test finds whenever its edge
 /// functions are normal floats: a rounded product keeps the order of the exact ones, so a
 /// float edge function is either of the exact sign or zero), and t, u, v are rounded once.
-OOC_HD inline bool watertight_in_double(const WatertightRay& r, float ax, float ay, float az0, float bx, float by,
-                                        float bz0, float cx, float cy, float cz0, float tmin, float tmax,
-                                        TriangleHit& hit) {
+OOC_HD inline bool watertight_in_double(const WatertightRay& r, const Vec3f& a, const Vec3f& b, const Vec3f& c,
+                                        float ax, float ay, float az0, float bx, float by, float bz0, float cx,
+                                        float cy, float cz0, float tmin, float tmax, TriangleHit& hit) {
   const double u = double(cx) * double(by) - double(cy) * double(bx);
   const double v = double(ax) * double(cy) - double(ay) * double(cx);
   const double w = double(bx) * double(ay) - double(by) * double(ax);
@@ -167,7 +194,11 @@ OOC_HD inline bool watertight_in_double(const WatertightRay& r, float ax, float 
   const double det = u + v + w;
   if (det == 0.0) return false;
   const double sz = r.sz;
-  const float t = float((u * (sz * az0) + v * (sz * bz0) + w * (sz * cz0)) / det);
+  const double az = sz * az0, bz = sz * bz0, cz = sz * cz0;
+  const double scaled_t = u * az + v * bz + w * cz;
+  float t = float(scaled_t / det);
+  if (std::fabs(u * az) + std::fabs(v * bz) + std::fabs(w * cz) > watertight_cancellation_ratio * std::fabs(scaled_t))
+    t = plane_t_in_double(r, a, b, c, t);
   // A t beyond float range is no hit a float ray can report.
   if (!(t >= tmin && t <= tmax) || !std::isfinite(t)) return false;
   hit.t = t;
@@ -204,16 +235,19 @@ OOC_HD OOC_FORCE_INLINE bool intersect_triangle_watertight(const WatertightRay& 
   // that overflowed (inf, or NaN from inf - inf) or underflowed (subnormal: the products
   // lost their precision), and the rest of the test with it.
   if (!(std::isnormal(u) && std::isnormal(v) && std::isnormal(w)))
-    return detail::watertight_in_double(r, ax, ay, az0, bx, by, bz0, cx, cy, cz0, tmin, tmax, hit);
+    return detail::watertight_in_double(r, a, b, c, ax, ay, az0, bx, by, bz0, cx, cy, cz0, tmin, tmax, hit);
   if ((u < 0.0f || v < 0.0f || w < 0.0f) && (u > 0.0f || v > 0.0f || w > 0.0f)) return false;
   const float det = u + v + w;
   const float az = r.sz * az0, bz = r.sz * bz0, cz = r.sz * cz0;
   const float scaled_t = u * az + v * bz + w * cz;
   const float inv_det = 1.0f / det;
-  const float t = scaled_t * inv_det;
+  float t = scaled_t * inv_det;
   // The edge functions' signs were right, but their sum or the t numerator overflowed.
   if (!std::isfinite(t))
-    return detail::watertight_in_double(r, ax, ay, az0, bx, by, bz0, cx, cy, cz0, tmin, tmax, hit);
+    return detail::watertight_in_double(r, a, b, c, ax, ay, az0, bx, by, bz0, cx, cy, cz0, tmin, tmax, hit);
+  // Corners' depths much larger than t: t from the plane, in double (see the ratio).
+  if (std::fabs(u * az) + std::fabs(v * bz) + std::fabs(w * cz) > detail::watertight_cancellation_ratio * std::fabs(scaled_t))
+    t = detail::plane_t_in_double(r, a, b, c, t);
   if (!(t >= tmin && t <= tmax)) return false;
   hit.t = t;
   hit.u = v * inv_det;
