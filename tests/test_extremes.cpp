@@ -760,7 +760,8 @@ TEST_CASE("extremes: the watertight test hits at every scale, and a huge triangl
   // One triangle and one ray per power of two from 2^-126 to 2^127 of scale: the same hit
   // (a power-of-two scale is exact, so t, u, v are the same numbers) whether the products
   // of coordinates overflow, underflow or neither. Before the double fallback covered
-  // non-normal edge functions, 2^±64 and beyond missed.
+  // non-normal edge functions, scales of 2^66 and up and 2^-75 and down missed, and 2^-72
+  // to 2^-66 gave a wrong t.
   const Vec3f a{0.3f, -0.2f, 1.1f}, b{-0.4f, 0.7f, 0.9f}, c{0.5f, 0.6f, 1.4f};
   const Ray unit{{0.01f, 0.02f, -0.5f}, 0.0f, {0.1f, 0.25f, 1.6f}, __builtin_huge_valf()};
   ooc::TriangleHit expect{};
