@@ -504,7 +504,11 @@ TEST_CASE("extremes: the bunny scaled by 2^100 and 2^-100 builds, traces as the 
   const ooc::Scene unit_scene = ooc_test::mesh_scene(unit);
   const std::vector<Ray> rays = ray_mix(unit_scene.view(), unit_scene.bounds(), 2000, 101);
   const std::vector<Hit> ref = embree_hits(unit_scene.view(), rays);
-  const std::vector<Hit> unit_ours = trace_ooc(checked_build(unit_scene), rays);
+  // Ours at scale 1: the host in-core tracer on the reference layout (the same tree the
+  // out-of-core build gives, as every build here checks; cheaper than a third bunny build).
+  std::vector<Hit> unit_ours(rays.size());
+  ooc::trace_hlbvh_in_core(ooc_test::build_hlbvh(unit_scene.view(), page_elements), rays.data(), unit_ours.data(),
+                           rays.size());
   for (const float s : {0x1p100f, 0x1p-100f}) {
     CAPTURE(s);
     const std::string what = s > 1.0f ? "bunny x 2^100" : "bunny x 2^-100";
