@@ -23,7 +23,11 @@ add_test(NAME ooc_tests COMMAND ooc_tests)
 # The same suite once more in the debug mode of the CPU SIMT back end: every phase runs its
 # threads in a shuffled order, shared storage starts poisoned.
 add_test(NAME ooc_tests_shuffled COMMAND ooc_tests)
-set_tests_properties(ooc_tests_shuffled PROPERTIES ENVIRONMENT "OOC_TEST_SHUFFLE=1")
+# ctest -j runs both suites at once, each with a thread per core: OpenMP threads that spin
+# while they wait for work would then take the cores from the other suite's (measured: ~90%
+# of a loaded run spent spinning). Waiting threads sleep instead; results do not change.
+set_tests_properties(ooc_tests PROPERTIES ENVIRONMENT "OMP_WAIT_POLICY=passive")
+set_tests_properties(ooc_tests_shuffled PROPERTIES ENVIRONMENT "OOC_TEST_SHUFFLE=1;OMP_WAIT_POLICY=passive")
 
 # Every public header compiles on its own: one translation unit per header.
 file(GLOB_RECURSE OOC_PUBLIC_HEADERS CONFIGURE_DEPENDS RELATIVE ${PROJECT_SOURCE_DIR}/include
