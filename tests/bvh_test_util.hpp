@@ -5,6 +5,8 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <cstring>
+#include <string>
 #include <random>
 #include <vector>
 
@@ -109,6 +111,32 @@ inline std::uint64_t tree_depth(const ooc::BvhTree& tree) {
     deepest = std::max(deepest, depth[i]);
   }
   return deepest;
+}
+
+/// Empty when the layout `h` equals `e` word for word; else the first difference.
+inline std::string layout_difference(const ooc::Hlbvh& h, const ooc::Hlbvh& e) {
+  if (h.primitive_count != e.primitive_count) return "primitive count";
+  if (h.triangle_ids != e.triangle_ids) return "triangle ids";
+  if (h.top_links.size() != e.top_links.size())
+    return "top nodes " + std::to_string(h.top_links.size()) + " vs " + std::to_string(e.top_links.size());
+  for (std::size_t i = 0; i < h.top_links.size(); ++i) {
+    if (h.top_links[i].index != e.top_links[i].index || h.top_links[i].count != e.top_links[i].count)
+      return "top link " + std::to_string(i);
+    if (std::memcmp(&h.top_boxes[i], &e.top_boxes[i], sizeof(ooc::Aabb)) != 0) return "top box " + std::to_string(i);
+  }
+  if (h.treelets.size() != e.treelets.size()) return "treelet count";
+  for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+    const ooc::TreeletSegment &a = h.treelets[k], &b = e.treelets[k];
+    if (a.offset != b.offset || a.first_primitive != b.first_primitive || a.node_count != b.node_count ||
+        a.triangle_count != b.triangle_count || a.vertex_count != b.vertex_count)
+      return "treelet " + std::to_string(k) + " record (nodes " + std::to_string(a.node_count) + " vs " +
+             std::to_string(b.node_count) + ", vertices " + std::to_string(a.vertex_count) + " vs " +
+             std::to_string(b.vertex_count) + ")";
+  }
+  if (h.segments.size() != e.segments.size()) return "segment words";
+  for (std::size_t w = 0; w < h.segments.size(); ++w)
+    if (h.segments[w] != e.segments[w]) return "segment word " + std::to_string(w);
+  return "";
 }
 
 }  // namespace ooc_test

@@ -85,4 +85,38 @@ class EmbreeTracer {
   int threads_;
 };
 
+/// Embree's closest hits of `rays` (robust mode, a MEDIUM tree, one thread) on the scene's
+/// triangles, without normals: the oracle of the traversal and extremes tests.
+inline std::vector<ooc::Hit> embree_hits(const ooc::TriangleView& view, const std::vector<ooc::Ray>& rays) {
+  EmbreeDevice device("threads=1");
+  EmbreeScene scene(device.get(), view, RTC_BUILD_QUALITY_MEDIUM);
+  rtcSetSceneFlags(scene.get(), RTC_SCENE_FLAG_ROBUST);
+  scene.commit();
+  RTCIntersectContext context;
+  rtcInitIntersectContext(&context);
+  std::vector<ooc::Hit> hits(rays.size());
+  for (std::size_t i = 0; i < rays.size(); ++i) {
+    const ooc::Ray& r = rays[i];
+    RTCRayHit rh;
+    rh.ray.org_x = r.origin.x;
+    rh.ray.org_y = r.origin.y;
+    rh.ray.org_z = r.origin.z;
+    rh.ray.dir_x = r.direction.x;
+    rh.ray.dir_y = r.direction.y;
+    rh.ray.dir_z = r.direction.z;
+    rh.ray.tnear = r.tmin;
+    rh.ray.tfar = r.tmax;
+    rh.ray.time = 0.0f;
+    rh.ray.mask = 0xFFFFFFFFu;
+    rh.ray.id = 0;
+    rh.ray.flags = 0;
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    rtcIntersect1(scene.get(), &context, &rh);
+    hits[i] = rh.hit.geomID == RTC_INVALID_GEOMETRY_ID ? ooc::miss_hit(r.tmax)
+                                                       : ooc::Hit{rh.ray.tfar, rh.hit.u, rh.hit.v, rh.hit.primID, {0, 0, 0}};
+  }
+  return hits;
+}
+
 }  // namespace ooc_test

@@ -36,6 +36,8 @@
 #include <ooc/trace/path_tracer.hpp>
 
 #include "backends.hpp"
+#include "bvh_test_util.hpp"
+#include "embree_tracer.hpp"
 #include "embree_trees.hpp"
 #include "trace_test_util.hpp"
 
@@ -46,6 +48,8 @@ using ooc::Hit;
 using ooc::Ray;
 using ooc::Vec3f;
 using ooc_test::Mesh;
+using ooc_test::embree_hits;
+using ooc_test::layout_difference;
 
 constexpr std::uint64_t arena_bytes = 4ull << 20;  // small: the bunny's build takes many rounds
 constexpr std::uint32_t page_elements = 1024;      // small: many treelets
@@ -146,27 +150,6 @@ Oracle oracle(const ooc::Scene& scene, std::uint32_t leaf, std::uint64_t thresho
   return o;
 }
 
-// Empty when `h` equals `e` word for word; else the first difference.
-std::string layout_difference(const ooc::Hlbvh& h, const ooc::Hlbvh& e) {
-  if (h.primitive_count != e.primitive_count) return "primitive count";
-  if (h.triangle_ids != e.triangle_ids) return "triangle ids";
-  if (h.top_links.size() != e.top_links.size()) return "top node count";
-  for (std::size_t i = 0; i < h.top_links.size(); ++i) {
-    if (h.top_links[i].index != e.top_links[i].index || h.top_links[i].count != e.top_links[i].count)
-      return "top link " + std::to_string(i);
-    if (std::memcmp(&h.top_boxes[i], &e.top_boxes[i], sizeof(ooc::Aabb)) != 0) return "top box " + std::to_string(i);
-  }
-  if (h.treelets.size() != e.treelets.size()) return "treelet count";
-  for (std::size_t k = 0; k < h.treelets.size(); ++k) {
-    const ooc::TreeletSegment &a = h.treelets[k], &b = e.treelets[k];
-    if (a.offset != b.offset || a.first_primitive != b.first_primitive || a.node_count != b.node_count ||
-        a.triangle_count != b.triangle_count || a.vertex_count != b.vertex_count)
-      return "treelet " + std::to_string(k) + " record";
-  }
-  if (h.segments != e.segments) return "segment words";
-  return "";
-}
-
 bool finite_box(const ooc::Aabb& b) {
   return std::isfinite(b.lo.x) && std::isfinite(b.lo.y) && std::isfinite(b.lo.z) && std::isfinite(b.hi.x) &&
          std::isfinite(b.hi.y) && std::isfinite(b.hi.z);
@@ -215,39 +198,6 @@ std::vector<Hit> trace_ooc(const ooc::Hlbvh& h, const std::vector<Ray>& rays) {
   ooc::TraceStats stats;
   tracer.trace(rays.data(), hits.data(), rays.size(), &stats);
   if (h.treelets.size() > 4) CHECK(stats.rounds > stats.batches);  // out of core indeed
-  return hits;
-}
-
-/// Embree's closest hits (robust mode, as the traversal tests use it).
-std::vector<Hit> embree_hits(const ooc::TriangleView& view, const std::vector<Ray>& rays) {
-  ooc_test::EmbreeDevice device("threads=1");
-  ooc_test::EmbreeScene scene(device.get(), view, RTC_BUILD_QUALITY_MEDIUM);
-  rtcSetSceneFlags(scene.get(), RTC_SCENE_FLAG_ROBUST);
-  scene.commit();
-  RTCIntersectContext context;
-  rtcInitIntersectContext(&context);
-  std::vector<Hit> hits(rays.size());
-  for (std::size_t i = 0; i < rays.size(); ++i) {
-    const Ray& r = rays[i];
-    RTCRayHit rh;
-    rh.ray.org_x = r.origin.x;
-    rh.ray.org_y = r.origin.y;
-    rh.ray.org_z = r.origin.z;
-    rh.ray.dir_x = r.direction.x;
-    rh.ray.dir_y = r.direction.y;
-    rh.ray.dir_z = r.direction.z;
-    rh.ray.tnear = r.tmin;
-    rh.ray.tfar = r.tmax;
-    rh.ray.time = 0.0f;
-    rh.ray.mask = 0xFFFFFFFFu;
-    rh.ray.id = 0;
-    rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(scene.get(), &context, &rh);
-    hits[i] = rh.hit.geomID == RTC_INVALID_GEOMETRY_ID ? ooc::miss_hit(r.tmax)
-                                                       : Hit{rh.ray.tfar, rh.hit.u, rh.hit.v, rh.hit.primID, {0, 0, 0}};
-  }
   return hits;
 }
 

@@ -26,6 +26,7 @@
 #include <ooc/trace/traverse.hpp>
 
 #include "backends.hpp"
+#include "embree_tracer.hpp"
 #include "embree_trees.hpp"
 #include "trace_test_util.hpp"
 
@@ -33,39 +34,7 @@ namespace {
 
 using ooc::Hit;
 using ooc::Ray;
-
-/// Embree's closest hits of `rays` (robust mode) on the scene's triangles.
-std::vector<Hit> embree_hits(const ooc::TriangleView& view, const std::vector<Ray>& rays) {
-  ooc_test::EmbreeDevice device("threads=1");
-  ooc_test::EmbreeScene scene(device.get(), view, RTC_BUILD_QUALITY_MEDIUM);
-  rtcSetSceneFlags(scene.get(), RTC_SCENE_FLAG_ROBUST);
-  scene.commit();
-  RTCIntersectContext context;
-  rtcInitIntersectContext(&context);
-  std::vector<Hit> hits(rays.size());
-  for (std::size_t i = 0; i < rays.size(); ++i) {
-    const Ray& r = rays[i];
-    RTCRayHit rh;
-    rh.ray.org_x = r.origin.x;
-    rh.ray.org_y = r.origin.y;
-    rh.ray.org_z = r.origin.z;
-    rh.ray.dir_x = r.direction.x;
-    rh.ray.dir_y = r.direction.y;
-    rh.ray.dir_z = r.direction.z;
-    rh.ray.tnear = r.tmin;
-    rh.ray.tfar = r.tmax;
-    rh.ray.time = 0.0f;
-    rh.ray.mask = 0xFFFFFFFFu;
-    rh.ray.id = 0;
-    rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(scene.get(), &context, &rh);
-    hits[i] = rh.hit.geomID == RTC_INVALID_GEOMETRY_ID ? ooc::miss_hit(r.tmax)
-                                                       : Hit{rh.ray.tfar, rh.hit.u, rh.hit.v, rh.hit.primID, {0, 0, 0}};
-  }
-  return hits;
-}
+using ooc_test::embree_hits;
 
 double exact_t(const ooc::TriangleView& view, std::uint32_t tri, const Ray& r) {
   const ooc::Vec3f a = view.corner(tri, 0), b = view.corner(tri, 1), c = view.corner(tri, 2);

@@ -124,13 +124,14 @@ struct BlockDescriptor {
   BlockDescriptorView view() const { return {cells.data, levels.data, root_bits}; }
 };
 
-/// Thrown when the arena cannot hold stage 1; the message gives the bytes needed.
-class Stage1ArenaTooSmall : public std::runtime_error {
+/// Thrown when the arena cannot hold a stage of the build (stage 1 here, the later stages
+/// in their headers); the message and `needed()` give the bytes the stage needs.
+class BuildArenaTooSmall : public std::runtime_error {
  public:
   /// The error for a need of `needed` bytes where `available` were free.
-  Stage1ArenaTooSmall(const std::string& what, std::uint64_t needed, std::uint64_t available)
+  BuildArenaTooSmall(const std::string& what, std::uint64_t needed, std::uint64_t available)
       : std::runtime_error(what), needed_(needed), available_(available) {}
-  /// Arena bytes stage 1 needs for this input.
+  /// Arena bytes the stage needs.
   std::uint64_t needed() const { return needed_; }
   /// Arena bytes that were free.
   std::uint64_t available() const { return available_; }
@@ -138,6 +139,9 @@ class Stage1ArenaTooSmall : public std::runtime_error {
  private:
   std::uint64_t needed_, available_;
 };
+
+/// Stage 1's name for it.
+using Stage1ArenaTooSmall = BuildArenaTooSmall;
 
 namespace detail {
 

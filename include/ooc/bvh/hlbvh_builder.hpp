@@ -129,8 +129,8 @@ std::uint64_t stage3_min_arena_bytes(const GeometrySources& src, std::uint64_t l
 }
 
 /// Builds the HLBVH of `scene` through `arena` (see the file comment). Everything taken
-/// from the arena goes back before it returns. Throws BuildArenaTooSmall,
-/// Stage1ArenaTooSmall or SortArenaTooSmall with the bytes a stage needs when the arena
+/// from the arena goes back before it returns. Throws BuildArenaTooSmall (stage 1 and
+/// later) or SortArenaTooSmall with the bytes a stage needs when the arena
 /// cannot hold it, std::invalid_argument on a scene the build cannot number (more than
 /// 2^32 - 1 triangles or vertices) or bad options.
 template <class Device>

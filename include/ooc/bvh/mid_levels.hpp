@@ -179,21 +179,6 @@ struct FindSplitInPageKernel {
 
 }  // namespace detail
 
-/// Thrown when the arena cannot hold a stage of the build; the message gives the bytes.
-class BuildArenaTooSmall : public std::runtime_error {
- public:
-  /// The error for a need of `needed` bytes where `available` were free.
-  BuildArenaTooSmall(const std::string& what, std::uint64_t needed, std::uint64_t available)
-      : std::runtime_error(what), needed_(needed), available_(available) {}
-  /// Arena bytes the stage needs.
-  std::uint64_t needed() const { return needed_; }
-  /// Arena bytes that were free.
-  std::uint64_t available() const { return available_; }
-
- private:
-  std::uint64_t needed_, available_;
-};
-
 /// Free arena bytes stage 2 needs for a level of `queue` nodes over N codes: the samples,
 /// the queue and its splits, the round driver's flags, and a codes array with one slot.
 template <class Device>
