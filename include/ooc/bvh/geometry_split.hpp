@@ -87,43 +87,24 @@ struct MarkRootHeadsKernel {
   }
 };
 
-/// STI[k] = order[TIP[k]], through paging.
-struct LoadSortedTrianglesKernel {
+/// out[k] = src[index[k]], through paging: STI from the sorted ids at TIP, and VI from
+/// the index buffer at STI.
+template <class T>
+struct PagedGatherKernel {
   static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  const std::uint32_t* tip;
-  PagedView<std::uint32_t> order;
-  std::uint32_t* sti;
-  std::uint32_t* status;
-  std::uint64_t slots;
+  const std::uint32_t* index;  ///< Where each slot reads.
+  PagedView<T> src;            ///< The paged host array.
+  T* out;                      ///< One value a slot.
+  std::uint32_t* status;       ///< Round-driver flags.
+  std::uint64_t slots;         ///< Slots.
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
       const std::uint64_t k = block.global_thread(t);
       if (k >= slots || status[k] == 0) return;
-      std::uint32_t tri;
-      if (!order.read(block, tip[k], std::uint32_t(k), tri)) return;
-      sti[k] = tri;
-      status[k] = 0;
-    });
-  }
-};
-
-/// VI[k] = the three vertex indices of triangle STI[k], through paging.
-struct LoadVertexIndicesKernel {
-  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  const std::uint32_t* sti;
-  PagedView<TriangleIndices> indices;
-  TriangleIndices* vi;
-  std::uint32_t* status;
-  std::uint64_t slots;
-  template <class Block>
-  OOC_HD void operator()(Block& block, NoShared&) const {
-    block.phase([&](std::uint32_t t) {
-      const std::uint64_t k = block.global_thread(t);
-      if (k >= slots || status[k] == 0) return;
-      TriangleIndices tri;
-      if (!indices.read(block, sti[k], std::uint32_t(k), tri)) return;
-      vi[k] = tri;
+      T value;
+      if (!src.read(block, index[k], std::uint32_t(k), value)) return;
+      out[k] = value;
       status[k] = 0;
     });
   }
@@ -416,8 +397,8 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
     account(driver.run(
         "stage3a.sti", m,
         [&](const PagingRound& round) {
-          device.launch(round.label, blocks_for(m, detail::LoadSortedTrianglesKernel::block_threads),
-                        detail::LoadSortedTrianglesKernel{tip.data, order.view(), sti.data, round.status.data, m});
+          device.launch(round.label, blocks_for(m, detail::PagedGatherKernel<std::uint32_t>::block_threads),
+                        detail::PagedGatherKernel<std::uint32_t>{tip.data, order.view(), sti.data, round.status.data, m});
         },
         order));
   }
@@ -426,8 +407,9 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
     account(driver.run(
         "stage3a.vi", m,
         [&](const PagingRound& round) {
-          device.launch(round.label, blocks_for(m, detail::LoadVertexIndicesKernel::block_threads),
-                        detail::LoadVertexIndicesKernel{sti.data, indices.view(), vi.data, round.status.data, m});
+          device.launch(round.label, blocks_for(m, detail::PagedGatherKernel<TriangleIndices>::block_threads),
+                        detail::PagedGatherKernel<TriangleIndices>{sti.data, indices.view(), vi.data,
+                                                                   round.status.data, m});
         },
         indices));
   }
