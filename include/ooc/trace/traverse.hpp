@@ -93,6 +93,32 @@ OOC_HD OOC_FORCE_INLINE bool closer_hit(float t, std::uint32_t position, const H
   return t < best.t || (t == best.t && position < best.triangle);
 }
 
+/// Ordered descent from the inner node whose children are `left` and `left + 1`: both
+/// boxes tested, the nearer child taken into `node`, the farther pushed with its entry
+/// distance. False when neither child is hit (the caller pops).
+OOC_HD OOC_FORCE_INLINE bool descend_nearer(const Aabb* boxes, std::uint32_t left, const RayPrecomputed& r, float tmin,
+                                            const Hit& best, std::uint32_t* stack, float* stack_t, std::uint32_t& sp,
+                                            std::uint32_t& node) {
+  float tl, tr;
+  const float cull = cull_distance(best.t);
+  const bool hl = intersect_box(r.box, boxes[left], tmin, cull, tl);
+  const bool hr = intersect_box(r.box, boxes[left + 1], tmin, cull, tr);
+  if (hl && hr) {
+    const bool right_first = tr < tl;
+    OOC_ASSERT(sp < max_traversal_stack);
+    stack[sp] = right_first ? left : left + 1;
+    stack_t[sp] = right_first ? tl : tr;
+    ++sp;
+    node = right_first ? left + 1 : left;
+    return true;
+  }
+  if (hl || hr) {
+    node = hl ? left : left + 1;
+    return true;
+  }
+  return false;
+}
+
 /// Walks treelet `v` (whose first triangle is sorted position `first`) from its root for
 /// the closest hit; `best.triangle` holds a sorted position while tracing. The root's box
 /// is not tested: the top leaf that led here has the same box.
@@ -106,25 +132,7 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_
   for (;;) {
     const NodeLink link = v.links[node];
     if (link.is_inner()) {
-      // Ordered descent: both children tested, the nearer taken, the farther pushed.
-      const std::uint32_t left = link.index;
-      float tl, tr;
-      const float cull = cull_distance(best.t);
-      const bool hl = intersect_box(r.box, v.boxes[left], tmin, cull, tl);
-      const bool hr = intersect_box(r.box, v.boxes[left + 1], tmin, cull, tr);
-      if (hl && hr) {
-        const bool right_first = tr < tl;
-        OOC_ASSERT(sp < max_traversal_stack);
-        stack[sp] = right_first ? left : left + 1;
-        stack_t[sp] = right_first ? tl : tr;
-        ++sp;
-        node = right_first ? left + 1 : left;
-        continue;
-      }
-      if (hl || hr) {
-        node = hl ? left : left + 1;
-        continue;
-      }
+      if (descend_nearer(v.boxes, link.index, r, tmin, best, stack, stack_t, sp, node)) continue;
     } else {
       for (std::uint32_t i = link.index, end = link.index + link.count; i < end; ++i) {
         const Vec3f a = v.corner(i, 0), b = v.corner(i, 1), c = v.corner(i, 2);
@@ -179,24 +187,7 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
     for (;;) {
       const NodeLink link = links[node];
       if (link.is_inner()) {
-        const std::uint32_t left = link.index;
-        float tl, tr;
-        const float cull = cull_distance(best.t);
-        const bool hl = intersect_box(r.box, boxes[left], tmin, cull, tl);
-        const bool hr = intersect_box(r.box, boxes[left + 1], tmin, cull, tr);
-        if (hl && hr) {
-          const bool right_first = tr < tl;
-          OOC_ASSERT(sp < max_traversal_stack);
-          stack[sp] = right_first ? left : left + 1;
-          stack_t[sp] = right_first ? tl : tr;
-          ++sp;
-          node = right_first ? left + 1 : left;
-          continue;
-        }
-        if (hl || hr) {
-          node = hl ? left : left + 1;
-          continue;
-        }
+        if (descend_nearer(boxes, link.index, r, tmin, best, stack, stack_t, sp, node)) continue;
         break;  // neither child: pop
       }
       // A large root: walk its treelet if at hand, else suspend on it.
