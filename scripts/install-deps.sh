@@ -13,6 +13,7 @@ packages=(
   libstb-dev                          # PNG output
   libcli11-dev                        # ooc_trace command line
   nlohmann-json3-dev                  # statistics JSON
+  gnuplot-nox                         # the trade-off study's plots (bench/study_tradeoffs)
 )
 missing=()
 for p in "${packages[@]}"; do

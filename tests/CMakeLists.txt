@@ -58,3 +58,13 @@ if(OOC_BUILD_EXAMPLES)
   add_test(NAME minimal_example COMMAND minimal ${PROJECT_SOURCE_DIR}/data/stanford-bunny.obj)
   set_tests_properties(minimal_example PROPERTIES PASS_REGULAR_EXPRESSION "ray 3 hits triangle")
 endif()
+
+# The speed/accuracy study (bench/study_tradeoffs.cpp) runs its quick sweep and writes its
+# table, and its plots where gnuplot is installed, so that it cannot rot.
+if(OOC_BUILD_BENCH)
+  add_test(NAME study_tradeoffs_quick
+           COMMAND ${CMAKE_COMMAND} -DSTUDY=$<TARGET_FILE:study_tradeoffs>
+                   -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/study_tradeoffs_quick
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cli/check_study_tradeoffs.cmake)
+  set_tests_properties(study_tradeoffs_quick PROPERTIES ENVIRONMENT "OMP_WAIT_POLICY=passive")
+endif()
