@@ -8,13 +8,14 @@
 //   OUT/*.gp, *.dat     gnuplot scripts and their data; OUT/tradeoffs_*.png when gnuplot runs
 //
 // Per setting: build seconds (wall time of build_hlbvh from the scene's triangles, the
-// median of --reps runs after one untimed build of the scene) and Mtris/s; the SAH cost of
+// median of --reps runs taken in rounds over every setting, after each setting's untimed
+// first build; the least of them beside it) and Mtris/s; the SAH cost of
 // the canonical tree (bvh/sah.hpp: inner nodes 1, triangles 1, areas over the root's);
 // the structure's bytes a triangle; closest-hit Mrays/s of diffuse-bounce rays (made as
 // bench_trace makes them, from Embree's primary hits) through the in-core HlbvhTracer (a
 // slot for every treelet), the median of --reps frames, and the share of those rays whose
-// hit triangle equals Embree's; the path tracer's seconds a frame and the RMSE of its
-// linear image against a high-sample reference after 1, 2, 4, ... samples per pixel.
+// hit triangle equals Embree's; the path tracer's seconds a frame (the median frame) and
+// the RMSE of its linear image against a high-sample reference after 1, 2, 4, ... samples per pixel.
 //
 // The reference image is the same path tracer through Embree (HIGH) at --ref-spp samples
 // with another seed, so its samples are independent of the measured ones (a reference
@@ -380,7 +381,7 @@ struct Row {
   std::uint32_t morton_bits = 0, root_bits = 0, root_bits_used = 0, leaf = 0, page = 0, sah_bins = 0;
   std::uint64_t threshold = 0, treelets = 0;
   std::string test;
-  double build_s = 0, build_mtris = 0, sah = 0, sah_x_medium = 0, rate_x_medium = 0, bytes_per_tri = 0;
+  double build_s = 0, build_s_min = 0, build_mtris = 0, sah = 0, sah_x_medium = 0, rate_x_medium = 0, bytes_per_tri = 0;
   int valid = -1;  // 1 valid, 0 not, -1 not checked (Embree)
   double trace_mrays = 0, agree = 0, render_s = 0;
   std::uint64_t nonfinite = 0;
@@ -389,7 +390,9 @@ struct Row {
 };
 
 /// Renders `spp` frames through `tracer` and records the error against `reference` after
-/// 1, 2, 4, ... frames and the cumulative frame time there.
+/// 1, 2, 4, ... frames. The time a frame is the median over the frames (every frame does
+/// the same work with other random numbers, so the median resists a busy machine's
+/// bursts), and the render time at k samples is k of them.
 template <class Tracer>
 void measure_render(Device& device, const StudyScene& s, const Options& o, const ooc::Image& reference, Tracer& tracer,
                     Row& row) {
@@ -397,17 +400,17 @@ void measure_render(Device& device, const StudyScene& s, const Options& o, const
   config.width = o.width;
   config.height = o.height;
   ooc::PathTracer<Device> pt(device, s.camera, config);
-  double total = 0.0;
+  std::vector<double> frame_seconds;
   for (std::uint32_t f = 1; f <= o.spp; ++f) {
-    total += pt.render_frame(tracer).seconds;
+    frame_seconds.push_back(pt.render_frame(tracer).seconds);
     if ((f & (f - 1)) == 0) {
       const ooc::Image image = pt.image();
       row.rmse.push_back(rmse(image, reference));
-      row.render_time.push_back(total);
       if (f == o.spp) row.nonfinite = ooc::nonfinite_pixel_count(image);
     }
   }
-  row.render_s = total / double(o.spp);
+  row.render_s = median(frame_seconds);
+  for (std::uint32_t k = 1; k <= o.spp; k *= 2) row.render_time.push_back(double(k) * row.render_s);
 }
 
 /// Median rate (rays/s) of `reps` traces of `rays` after one untimed trace; hits of the
@@ -489,15 +492,21 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     ooc::refit_tree_boxes(et.tree, [&](std::uint64_t i) { return boxes[et.order[i]]; });
     return embree_sah[key] = ooc::sah_cost(et.tree);
   };
-  double medium_rate = 0.0;
-  for (RTCBuildQuality q : {RTC_BUILD_QUALITY_LOW, RTC_BUILD_QUALITY_MEDIUM, RTC_BUILD_QUALITY_HIGH}) {
-    std::vector<double> times;
-    for (int r = 0; r < o.reps + 1; ++r) {  // the first commit warms Embree's allocator, untimed
-      ooc_test::EmbreeScene scene(embree_device.get(), s.scene.view(), q);
+  // Build times are taken in rounds over every builder (round r times each once), here
+  // and for our settings below: on a shared machine the load drifts, and interleaving
+  // spreads it over all of them alike instead of favouring whoever ran in a quiet minute.
+  const RTCBuildQuality qualities[3] = {RTC_BUILD_QUALITY_LOW, RTC_BUILD_QUALITY_MEDIUM, RTC_BUILD_QUALITY_HIGH};
+  std::vector<double> commit_times[3];
+  for (int r = 0; r < o.reps + 1; ++r)  // round 0 warms Embree's allocator, untimed
+    for (int qi = 0; qi < 3; ++qi) {
+      ooc_test::EmbreeScene scene(embree_device.get(), s.scene.view(), qualities[qi]);
       const auto start = clock_type::now();
       scene.commit();
-      if (r > 0) times.push_back(seconds_since(start));
+      if (r > 0) commit_times[qi].push_back(seconds_since(start));
     }
+  double medium_rate = 0.0;
+  for (int qi = 0; qi < 3; ++qi) {
+    const RTCBuildQuality q = qualities[qi];
     Row row;
     row.scene = s.label;
     row.triangles = n;
@@ -505,7 +514,8 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     row.name = std::string("embree ") + quality_name(q);
     row.embree = true;
     row.test = "embree";
-    row.build_s = median(times);
+    row.build_s = median(commit_times[qi]);
+    row.build_s_min = *std::min_element(commit_times[qi].begin(), commit_times[qi].end());
     row.build_mtris = double(n) / row.build_s * 1e-6;
     if (q == RTC_BUILD_QUALITY_MEDIUM) medium_rate = row.build_mtris;
     // Traversal and render through Embree's own tree of this quality.
@@ -532,11 +542,11 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
   // Our settings. One arena for every build: 8x the scene's bytes holds the scene, the
   // sort and stages 1-2 in one piece (bench_build's "everything"), and at least 256 MiB so
   // that stage 1's descriptor at 20 bits fits and the root-bits knob means what it says.
+  // First each setting's tree (an untimed build: it also warms the arena), its figures,
+  // traversal and render; then the timed builds, in rounds.
   const std::uint64_t arena_bytes = std::max<std::uint64_t>(8 * s.scene.bytes(), std::uint64_t(256) << 20);
   ooc::DeviceArena<Device> arena(device, arena_bytes);
-  {
-    ooc::Hlbvh warm = ooc::build_hlbvh(arena, s.scene, settings.front().build);  // first touch, untimed
-  }
+  const std::size_t first_row = rows.size();
   for (const Setting& setting : settings) {
     Row row;
     row.scene = s.label;
@@ -548,18 +558,8 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     row.leaf = setting.build.leaf_size;
     row.page = setting.build.page_elements;
     row.test = setting.test == ooc::TriangleTest::watertight ? "watertight" : "fast";
-    ooc::Hlbvh h;
     ooc::HlbvhBuildStats stats;
-    std::vector<double> times;
-    for (int r = 0; r < o.reps; ++r) {
-      h = ooc::Hlbvh{};
-      const auto start = clock_type::now();
-      h = ooc::build_hlbvh(arena, s.scene, setting.build, &stats);
-      times.push_back(seconds_since(start));
-    }
-    row.build_s = median(times);
-    row.build_mtris = double(n) / row.build_s * 1e-6;
-    row.rate_x_medium = row.build_mtris / medium_rate;
+    const ooc::Hlbvh h = ooc::build_hlbvh(arena, s.scene, setting.build, &stats);
     row.threshold = stats.threshold;
     row.root_bits_used = stats.root_bits;
     row.treelets = h.treelets.size();
@@ -588,12 +588,25 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
                       });
     row.agree = agreement(hits, embree_hits);
     measure_render(device, s, o, reference, tracer, row);
+    rows.push_back(row);
+  }
+  std::vector<std::vector<double>> build_times(settings.size());
+  for (int r = 0; r < o.reps; ++r)
+    for (std::size_t i = 0; i < settings.size(); ++i) {
+      const auto start = clock_type::now();
+      const ooc::Hlbvh h = ooc::build_hlbvh(arena, s.scene, settings[i].build);
+      build_times[i].push_back(seconds_since(start));
+    }
+  for (std::size_t i = 0; i < settings.size(); ++i) {
+    Row& row = rows[first_row + i];
+    row.build_s = median(build_times[i]);
+    row.build_s_min = *std::min_element(build_times[i].begin(), build_times[i].end());
+    row.build_mtris = double(n) / row.build_s * 1e-6;
+    row.rate_x_medium = row.build_mtris / medium_rate;
     std::printf("  %-16s build %8.4f s %7.2f Mtris/s  SAH %8.3f (%.3fx MEDIUM)  %5.1f B/tri  %6.3f Mrays/s  "
                 "%.4f s/frame  RMSE@%u %.4g%s\n",
                 row.name.c_str(), row.build_s, row.build_mtris, row.sah, row.sah_x_medium, row.bytes_per_tri,
                 row.trace_mrays, row.render_s, o.spp, row.rmse.back(), row.valid == 1 ? "" : "  INVALID");
-    std::fflush(stdout);
-    rows.push_back(row);
   }
   for (const Row& r : rows)
     if (r.embree)
@@ -616,7 +629,7 @@ std::string fmt(const char* f, double v) {
 void write_csv(const std::string& path, const std::vector<Row>& rows, const Options& o) {
   std::ofstream out(path);
   out << "scene,triangles,group,setting,morton_bits,root_bits,root_bits_used,leaf,page,threshold,sah_bins,test,"
-         "treelets,build_s,build_mtris,rate_x_medium,sah,sah_x_medium,bytes_per_tri,valid,trace_mrays,agree_embree,"
+         "treelets,build_s,build_s_min,build_mtris,rate_x_medium,sah,sah_x_medium,bytes_per_tri,valid,trace_mrays,agree_embree,"
          "render_s_per_frame,nonfinite_pixels";
   for (std::uint32_t k = 1; k <= o.spp; k *= 2) out << ",rmse_" << k << "spp";
   for (std::uint32_t k = 1; k <= o.spp; k *= 2) out << ",render_s_" << k << "spp";
@@ -628,7 +641,7 @@ void write_csv(const std::string& path, const std::vector<Row>& rows, const Opti
     else
       out << r.morton_bits << ',' << r.root_bits << ',' << r.root_bits_used << ',' << r.leaf << ',' << r.page << ','
           << r.threshold << ',' << r.sah_bins << ',' << r.test << ',' << r.treelets << ',';
-    out << fmt("%.6g", r.build_s) << ',' << fmt("%.6g", r.build_mtris) << ',' << fmt("%.4g", r.rate_x_medium) << ','
+    out << fmt("%.6g", r.build_s) << ',' << fmt("%.6g", r.build_s_min) << ',' << fmt("%.6g", r.build_mtris) << ',' << fmt("%.4g", r.rate_x_medium) << ','
         << fmt("%.6g", r.sah) << ',' << fmt("%.4g", r.sah_x_medium) << ',';
     if (r.embree)
       out << ",,";
@@ -650,6 +663,30 @@ void write_markdown(const std::string& path, const std::vector<Row>& rows, const
   std::vector<std::string> scenes;
   for (const Row& r : rows)
     if (std::find(scenes.begin(), scenes.end(), r.scene) == scenes.end()) scenes.push_back(r.scene);
+  // The summary: one line a scene, relative to Embree MEDIUM.
+  out << "\n| scene | triangles | default: SAH x MEDIUM | default: rate x MEDIUM | preview: SAH, rate x MEDIUM | "
+         "final: SAH, rate x MEDIUM | least SAH above MEDIUM's rate | target |\n"
+         "| --- | --- | --- | --- | --- | --- | --- | --- |\n";
+  for (const std::string& scene : scenes) {
+    const Row *def = nullptr, *preview = nullptr, *final_row = nullptr, *best = nullptr;
+    std::uint64_t triangles = 0;
+    for (const Row& r : rows) {
+      if (r.scene != scene) continue;
+      triangles = r.triangles;
+      if (r.embree) continue;
+      if (r.name == "default") def = &r;
+      if (r.name == "preview") preview = &r;
+      if (r.name == "final") final_row = &r;
+      if (r.rate_x_medium > 1.0 && (best == nullptr || r.sah_x_medium < best->sah_x_medium)) best = &r;
+    }
+    auto pair = [](const Row* r) {
+      return r == nullptr ? std::string("") : fmt("%.3f", r->sah_x_medium) + ", " + fmt("%.2f", r->rate_x_medium);
+    };
+    out << "| " << scene << " | " << triangles << " | " << (def ? fmt("%.3f", def->sah_x_medium) : "") << " | "
+        << (def ? fmt("%.2f", def->rate_x_medium) : "") << " | " << pair(preview) << " | " << pair(final_row) << " | "
+        << (best ? best->name + ": " + pair(best) : std::string("none")) << " | "
+        << (best && best->sah_x_medium <= 1.05 ? "met" : "not met") << " |\n";
+  }
   for (const std::string& scene : scenes) {
     out << "\n### " << scene << "\n\n";
     out << "| setting | build s | Mtris/s | x MEDIUM rate | SAH | x MEDIUM SAH | B/tri | Mrays/s | agree | s/frame | RMSE 1 spp | RMSE "
@@ -775,10 +812,11 @@ std::string write_plots(const std::string& dir, const std::vector<Row>& rows, co
         << o.height << ", reference " << o.ref_spp
         << " spp through Embree\"\n"
            "set xlabel \""
-        << (which == 0 ? "render seconds (cumulative frames; build not included)" : "samples per pixel")
+        << (which == 0 ? "render seconds (spp x the median frame time; build not included)" : "samples per pixel")
         << "\"\nset ylabel \"RMSE of the linear image\"\n"
            "set logscale xy\nset grid\nset key outside right\n"
-           "plot ";
+        << (which == 1 ? "set xrange [1:" + std::to_string(o.spp) + "]\n" : std::string())
+        << "plot ";
       for (std::size_t i = 0; i < titles.size(); ++i)
         g << (i == 0 ? "" : ", \\\n     ") << "\"rmse_main.dat\" index " << i << " using " << (which == 0 ? 2 : 1)
           << ":3 with linespoints lw 2 pt " << (5 + int(i)) << " title " << quoted(titles[i]);
@@ -837,7 +875,12 @@ int main(int argc, char** argv) {
   // it is unset the program runs itself again with it set to passive. Results do not change.
   if (std::getenv("OMP_WAIT_POLICY") == nullptr) {
     setenv("OMP_WAIT_POLICY", "passive", 1);
-    execv("/proc/self/exe", argv);
+    char self[4096];
+    const ssize_t len = readlink("/proc/self/exe", self, sizeof self - 1);
+    if (len > 0) {
+      self[len] = 0;
+      execv(self, argv);  // by its own path, so that the process keeps its name
+    }
     // execv returned: go on with the default policy.
   }
   const Options o = parse_options(argc, argv);
