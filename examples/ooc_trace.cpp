@@ -144,6 +144,23 @@ int main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::Range(1, 20));
   app.add_option("--leaf", config.leaf_size, "most triangles a leaf")->capture_default_str()->check(CLI::Range(1, 16));
+  app.add_option("--threshold", config.large_root_threshold,
+                 "large-root threshold in triangles (§5.2.2; 0 = the page size): a larger one gives each treelet, "
+                 "and --treelet-sah, more of the tree")
+      ->capture_default_str()
+      ->check(CLI::Range(std::uint64_t(0), std::uint64_t(1) << 24));
+  app.add_option("--treelet-sah", config.treelet_sah_bins,
+                 "build each treelet by binned SAH with this many bins an axis (2 to 64; 0 = the paper's radix "
+                 "treelets)")
+      ->capture_default_str()
+      ->check(CLI::Validator(
+          [](std::string& text) {
+            const unsigned long bins = std::strtoul(text.c_str(), nullptr, 10);
+            return bins == 0 || (bins >= 2 && bins <= ooc::treelet_sah_max_bins)
+                       ? std::string()
+                       : "0 or 2 to " + std::to_string(ooc::treelet_sah_max_bins) + " bins, not " + text;
+          },
+          "0|2..64"));
   app.add_option("--threads", threads, "OpenMP threads (0 = default)")->check(CLI::NonNegativeNumber);
   app.add_option("--stats", stats_path, "write the run's figures as JSON to this file");
   app.add_option("--write-cache", cache_path, "write the scene to this cache file and run from it");
@@ -220,8 +237,11 @@ int main(int argc, char** argv) {
   std::printf("ooc_trace: %s (%s): %s triangles, %s vertices, %s in %.2f s\n", scene_spec.c_str(),
               loaded.kind.c_str(), thousands(n).c_str(), thousands(scene.vertex_count()).c_str(),
               ooc::format_bytes(scene.bytes()).c_str(), load_seconds);
-  std::printf("  device %s, arena %s, pages of %u elements, root bits %u, leaf %u\n", device.name().c_str(),
-              ooc::format_bytes(arena_bytes).c_str(), page, config.root_bits, config.leaf_size);
+  std::printf("  device %s, arena %s, pages of %u elements, root bits %u, leaf %u%s\n", device.name().c_str(),
+              ooc::format_bytes(arena_bytes).c_str(), page, config.root_bits, config.leaf_size,
+              config.treelet_sah_bins == 0 ? ""
+                                           : (", SAH treelets of " + std::to_string(config.treelet_sah_bins) + " bins")
+                                                 .c_str());
   if (n > 0xFFFFFFFFull || scene.vertex_count() > 0xFFFFFFFFull) {
     std::fprintf(stderr, "ooc_trace: %s has %s triangles and %s vertices; the build numbers both with 32 bits (at most %s)\n",
                  scene_spec.c_str(), thousands(n).c_str(), thousands(scene.vertex_count()).c_str(),
@@ -427,6 +447,7 @@ int main(int argc, char** argv) {
                         {"leaf_size", config.leaf_size},
                         {"morton_bits_per_axis", config.morton_bits_per_axis},
                         {"large_root_threshold", build.threshold},
+                        {"treelet_sah_bins", config.treelet_sah_bins},
                         {"nodes", tree.nodes.size()},
                         {"top_nodes", build.top_nodes},
                         {"large_roots", build.large_roots},

@@ -17,4 +17,6 @@
 #include "ooc/bvh/top_refit.hpp"
 #include "ooc/bvh/tree.hpp"
 #include "ooc/bvh/treelet_emission.hpp"
+#include "ooc/bvh/treelet_sah.hpp"
+#include "ooc/bvh/treelet_sah_reference.hpp"
 #include "ooc/bvh/validate.hpp"

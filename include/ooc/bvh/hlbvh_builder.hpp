@@ -31,6 +31,7 @@
 #include "ooc/bvh/root_treelet.hpp"
 #include "ooc/bvh/top_refit.hpp"
 #include "ooc/bvh/treelet_emission.hpp"
+#include "ooc/bvh/treelet_sah.hpp"
 #include "ooc/memory/arena.hpp"
 #include "ooc/memory/paged_array.hpp"
 #include "ooc/memory/round_driver.hpp"
@@ -62,8 +63,13 @@ struct HlbvhBuildConfig {
   std::uint32_t root_bits = 20;
   /// Elements a page of every paged array, and the sort's sample stride (§7: 16K).
   std::uint32_t page_elements = default_page_elements;
-  /// Large-root threshold (§5.2.2); 0 = the page size.
+  /// Large-root threshold (§5.2.2); 0 = the page size. Larger treelets give the SAH
+  /// step (`treelet_sah_bins`) more of the tree; the tracer pages bigger segments.
   std::uint64_t large_root_threshold = 0;
+  /// The in-core quality step of stage 3b (issue 8, treelet_sah.hpp): 0 emits the
+  /// paper's radix treelets; 2 to `treelet_sah_max_bins` builds each treelet by binned
+  /// SAH with that many bins an axis, reordering the triangles inside the large root.
+  std::uint32_t treelet_sah_bins = 0;
   /// Pairs a sort bucket (§5.1: 32M, clamped to the arena).
   std::uint64_t sort_bucket_pairs = 32ull << 20;
   /// Fraction of the free arena (beyond stage 3's least) stage 3a's three paged arrays
@@ -111,21 +117,26 @@ inline double seconds_since(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
 
-/// Free arena bytes a stage-3 round of M triangles in R roots takes, pools beside.
+/// Free arena bytes a stage-3 round of M triangles in R roots takes, pools beside; `sah`
+/// for the SAH step's treelets.
 template <class Device>
-std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r) {
+std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r, bool sah) {
   // 3a's temporaries are gone when 3b allocates: the peak is the larger of the two.
-  return std::max(geometry_round_bytes<Device>(m, r),
-                  geometry_kept_bytes<Device>(m, r) + emission_round_bytes<Device>(m, r)) +
+  const std::uint64_t emission =
+      sah ? emission_round_bytes<Device>(m, r, false) + treelet_sah_round_bytes<Device>(m)
+          : emission_round_bytes<Device>(m, r);
+  return std::max(geometry_round_bytes<Device>(m, r), geometry_kept_bytes<Device>(m, r) + emission) +
          4 * DeviceArena<Device>::alignment;
 }
 
 }  // namespace detail
 
-/// Least free arena bytes stage 3 needs when its largest large root has `largest` triangles.
+/// Least free arena bytes stage 3 needs when its largest large root has `largest`
+/// triangles (`sah`: with the SAH step).
 template <class Device>
-std::uint64_t stage3_min_arena_bytes(const GeometrySources& src, std::uint64_t largest, std::uint32_t page_elements) {
-  return detail::stage3_round_bytes<Device>(largest, 1) + geometry_pools_bytes<Device>(src, 0, page_elements);
+std::uint64_t stage3_min_arena_bytes(const GeometrySources& src, std::uint64_t largest, std::uint32_t page_elements,
+                                     bool sah = false) {
+  return detail::stage3_round_bytes<Device>(largest, 1, sah) + geometry_pools_bytes<Device>(src, 0, page_elements);
 }
 
 /// Builds the HLBVH of `scene` through `arena` (see the file comment). Everything taken
@@ -144,6 +155,11 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     throw std::invalid_argument("ooc: build: " + std::to_string(n) + " triangles and " +
                                 std::to_string(scene.vertex_count()) +
                                 " vertices; the build numbers both with 32 bits (at most 4294967295)");
+  const std::uint32_t sah_bins = config.treelet_sah_bins;
+  if (sah_bins == 1 || sah_bins > treelet_sah_max_bins)
+    throw std::invalid_argument("ooc: build: " + std::to_string(sah_bins) + " SAH bins; 0 (off) or 2 to " +
+                                std::to_string(treelet_sah_max_bins));
+  const bool sah = sah_bins != 0;
   const std::uint32_t p = config.page_elements;
   if (p == 0 || (p & (p - 1)) != 0)
     throw std::invalid_argument("ooc: build: page size " + std::to_string(p) + " is not a power of two");
@@ -306,7 +322,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
   h.treelets.resize(k_roots);
   {
     const std::uint64_t free = arena.free_bytes();
-    const std::uint64_t least = stage3_min_arena_bytes<Device>(src, largest, p);
+    const std::uint64_t least = stage3_min_arena_bytes<Device>(src, largest, p, sah);
     if (least > free)
       throw BuildArenaTooSmall("ooc: stage 3 needs " + std::to_string(least) + " free arena bytes (" +
                                    format_bytes(least) + ") for its largest large root of " +
@@ -323,12 +339,12 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     // At most 2c - 1 nodes (8 words each), 3 index words and 3 vertices (9 words) a
     // triangle: reserved (not touched) so the segments never move while they grow.
     h.segments.reserve(28 * n);
-    std::vector<std::uint32_t> first_r, count_r, node_count;
+    std::vector<std::uint32_t> first_r, count_r, node_count, round_order, round_ids;
     std::vector<std::uint64_t> segment_offset;
     for (std::uint64_t r0 = 0; r0 < k_roots;) {
       // The round: as many roots as fit (at least one: `least` showed it does).
       std::uint64_t r1 = r0 + 1, m = root_count[r0];
-      while (r1 < k_roots && detail::stage3_round_bytes<Device>(m + root_count[r1], r1 + 1 - r0) <= room)
+      while (r1 < k_roots && detail::stage3_round_bytes<Device>(m + root_count[r1], r1 + 1 - r0, sah) <= room)
         m += root_count[r1++];
       const std::uint64_t r = r1 - r0;
       ++stats.stage3_rounds;
@@ -347,15 +363,37 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       // 3b: the treelets, refit, written compactly, one copy back.
       before = arena.traffic().total();
       start = std::chrono::steady_clock::now();
-      auto round_codes = scope.template allocate<std::uint64_t>(m, "stage3b.codes");
-      arena.upload(round_codes, 0, codes.data() + first_r[0], m, "stage3b.codes");
       auto ranges = scope.template allocate<NodeLink>(2 * m, "stage3b.ranges");
       auto links = scope.template allocate<NodeLink>(2 * m, "stage3b.links");
       auto levels = scope.template allocate<std::uint32_t>(r * treelet_level_words, "stage3b.levels");
       auto counts = scope.template allocate<std::uint32_t>(r, "stage3b.node_count");
-      arena.device().launch("stage3b.emit", r,
-                            EmitTreeletsKernel{round_codes.data, g.first_slot.data, ranges.data, links.data,
-                                               levels.data, counts.data, config.leaf_size});
+      if (sah) {
+        auto boxes = scope.template allocate<Aabb>(m, "stage3b.sah_boxes");
+        auto order = scope.template allocate<std::uint32_t>(m, "stage3b.sah_order");
+        auto scratch = scope.template allocate<std::uint32_t>(3 * m, "stage3b.sah_scratch");
+        arena.device().launch("stage3b.sah", r,
+                              SahTreeletsKernel{g.first_slot.data, g.local_indices.data, g.local_vertices.data,
+                                                g.vertex_base.data, boxes.data, order.data, scratch.data, ranges.data,
+                                                links.data, levels.data, counts.data, config.leaf_size, sah_bins});
+        // The triangles' new order inside each root, applied to the host's map. (Stage
+        // 3a's resident pages of that map keep the old order of this round's positions;
+        // later rounds never read them.)
+        round_order.resize(m);
+        arena.download(round_order.data(), order, "stage3b.sah_order");
+        const std::uint32_t* ids = h.triangle_ids.data() + first_r[0];
+        round_ids.assign(ids, ids + m);
+        for (std::uint64_t j = 0; j < r; ++j) {
+          const std::uint64_t s0 = first_r[j] - first_r[0];
+          for (std::uint64_t q = s0; q < s0 + count_r[j]; ++q)
+            h.triangle_ids[first_r[0] + q] = round_ids[s0 + round_order[q]];
+        }
+      } else {
+        auto round_codes = scope.template allocate<std::uint64_t>(m, "stage3b.codes");
+        arena.upload(round_codes, 0, codes.data() + first_r[0], m, "stage3b.codes");
+        arena.device().launch("stage3b.emit", r,
+                              EmitTreeletsKernel{round_codes.data, g.first_slot.data, ranges.data, links.data,
+                                                 levels.data, counts.data, config.leaf_size});
+      }
       node_count.resize(r);
       arena.download(node_count.data(), counts, "stage3b.node_count");
       // The exact sizes' prefix scan gives each segment its place.

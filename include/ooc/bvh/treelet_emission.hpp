@@ -214,14 +214,14 @@ struct RefitTreeletsKernel {
 };
 
 /// Arena bytes stage 3b takes for a round of M triangles in R roots (beside stage 3a's
-/// local geometry): the codes, the rooms (2M - R nodes: range and link), the level
-/// tables, counts and offsets, and the segment buffer at its largest (every corner its
-/// own vertex).
+/// local geometry): the codes (which only the radix rule reads), the rooms (2M - R
+/// nodes: range and link), the level tables, counts and offsets, and the segment buffer
+/// at its largest (every corner its own vertex).
 template <class Device>
-std::uint64_t emission_round_bytes(std::uint64_t m, std::uint64_t r) {
+std::uint64_t emission_round_bytes(std::uint64_t m, std::uint64_t r, bool codes = true) {
   using Arena = DeviceArena<Device>;
   const std::uint64_t room = 2 * m;
-  return Arena::template footprint<std::uint64_t>(m) + 2 * Arena::template footprint<NodeLink>(room) +
+  return (codes ? Arena::template footprint<std::uint64_t>(m) : 0) + 2 * Arena::template footprint<NodeLink>(room) +
          Arena::template footprint<std::uint32_t>(r * treelet_level_words) +
          Arena::template footprint<std::uint32_t>(r) + Arena::template footprint<std::uint64_t>(r) +
          Arena::template footprint<std::uint32_t>(8 * room + 3 * m + 9 * m);

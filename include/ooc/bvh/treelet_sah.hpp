@@ -1,0 +1,350 @@
+/// \file
+/// The in-core quality step of stage 3b (issue 8): a large root's treelet built by binned
+/// SAH instead of the radix rule. During 3b the whole treelet — its triangles' local
+/// geometry from stage 3a — lies in the arena, so a top-down binned SAH builder (Wald,
+/// "On fast Construction of SAH-based Bounding Volume Hierarchies", 2007) can reorder the
+/// root's triangles freely: the root's range of sorted positions stays where the Morton
+/// order put it (the top tree does not change), only the order inside it does.
+///
+/// One block a root emits in BFS order with the task queues of EmitTreeletsKernel; a
+/// thread splits each node of the level it takes, serially: the node's box and centroid
+/// bounds, `bins` bins an axis over the centroids, a sweep for the least
+///
+///   cost = A(left) * n(left) + A(right) * n(right)          (A: half surface area)
+///
+/// (the first least in (axis, bin) order; min(bins, n) bins for a node of n triangles), a
+/// stable partition of the node's positions.
+/// A node of at most `leaf_size` triangles stays a leaf when n * A(node) <= A(node) + cost
+/// (inner nodes and triangles cost 1, as `sah_cost`). Without a split of both sides
+/// non-empty (every centroid in one bin) the node splits by count at its middle, as the
+/// radix rule does for equal codes; so it does once its depth nears `treelet_max_levels`,
+/// which bounds the levels whatever the geometry. Every step is serial per node and
+/// exact in its order, so the tree does not depend on threads or schedule; the reference
+/// (treelet_sah_reference.hpp) rebuilds the same tree recursively on the host.
+///
+/// The kernel leaves the permutation in `order` (local triangle at each position) and
+/// rewrites the local indices in that order, so the refit (RefitTreeletsKernel) and the
+/// segment layout are those of the radix treelets.
+#pragma once
+
+#include <cstdint>
+
+#include "ooc/bvh/hlbvh.hpp"
+#include "ooc/bvh/treelet_emission.hpp"
+#include "ooc/config.hpp"
+#include "ooc/device/block_scan.hpp"
+#include "ooc/device/kernel.hpp"
+#include "ooc/device/operators.hpp"
+#include "ooc/memory/arena.hpp"
+#include "ooc/scene/aabb.hpp"
+
+namespace ooc {
+
+/// Most SAH bins an axis (the per-thread bin storage is sized for it).
+inline constexpr std::uint32_t treelet_sah_max_bins = 64;
+
+/// The numbers both the kernel and the host reference compute, written once so that
+/// both round alike: areas and centroids in double (a box of extent 1e30 has an area of
+/// 1e60, beyond float), the bin of a centroid.
+namespace sah {
+
+/// Half the surface area of `box`, in double (0 for an empty box).
+OOC_HD inline double half_area(const Aabb& box) {
+  if (box.is_empty()) return 0.0;
+  const double dx = double(box.hi.x) - box.lo.x, dy = double(box.hi.y) - box.lo.y, dz = double(box.hi.z) - box.lo.z;
+  return dx * dy + dy * dz + dz * dx;
+}
+
+/// A box the SAH grows only to measure: plain min and max (one instruction each), not
+/// `Aabb::grow`'s ordering of -0 before +0, since an extent hi - lo is the same for
+/// either zero, and so is every area; `half_area` equals `half_area(Aabb)` of the box
+/// grown by `Aabb::grow` over the same boxes. Trivial (no initializers), so that a
+/// thread's bins cost nothing until used; start from `empty()`.
+struct Extent {
+  float lo[3];  ///< Least corner.
+  float hi[3];  ///< Greatest corner.
+
+  /// The empty extent.
+  OOC_HD static Extent empty() {
+    const float inf = __builtin_huge_valf();
+    return Extent{{inf, inf, inf}, {-inf, -inf, -inf}};
+  }
+
+  /// Grows over `b`.
+  OOC_HD void grow(const Aabb& b) {
+    lo[0] = b.lo.x < lo[0] ? b.lo.x : lo[0];
+    lo[1] = b.lo.y < lo[1] ? b.lo.y : lo[1];
+    lo[2] = b.lo.z < lo[2] ? b.lo.z : lo[2];
+    hi[0] = b.hi.x > hi[0] ? b.hi.x : hi[0];
+    hi[1] = b.hi.y > hi[1] ? b.hi.y : hi[1];
+    hi[2] = b.hi.z > hi[2] ? b.hi.z : hi[2];
+  }
+  /// Grows over `e`.
+  OOC_HD void grow(const Extent& e) {
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = e.lo[a] < lo[a] ? e.lo[a] : lo[a];
+      hi[a] = e.hi[a] > hi[a] ? e.hi[a] : hi[a];
+    }
+  }
+  /// Half the surface area, as `sah::half_area` (0 when empty).
+  OOC_HD double half_area() const {
+    if (lo[0] > hi[0] || lo[1] > hi[1] || lo[2] > hi[2]) return 0.0;
+    const double dx = double(hi[0]) - lo[0], dy = double(hi[1]) - lo[1], dz = double(hi[2]) - lo[2];
+    return dx * dy + dy * dz + dz * dx;
+  }
+};
+
+/// Twice the centroid of `box` along `axis` (lo + hi: no halving, no rounding to float).
+OOC_HD inline double centroid2(const Aabb& box, int axis) { return double(box.lo[axis]) + double(box.hi[axis]); }
+
+/// Centroid bounds along one axis of a node, and the scale that maps them to bins.
+struct AxisBins {
+  double lo = 0.0;     ///< Least centroid (x2).
+  double scale = 0.0;  ///< bins / extent; 0 when the extent is 0 (the axis cannot split).
+};
+
+/// The bin of centroid (x2) `c` along an axis of `bins` bins.
+OOC_HD inline std::uint32_t bin_of(double c, const AxisBins& axis, std::uint32_t bins) {
+  const double k = (c - axis.lo) * axis.scale;
+  return k >= double(bins - 1) ? bins - 1 : (k > 0.0 ? std::uint32_t(k) : 0u);
+}
+
+/// The scale of an axis whose centroids (x2) span [lo, hi].
+OOC_HD inline AxisBins axis_bins(double lo, double hi, std::uint32_t bins) {
+  AxisBins a;
+  a.lo = lo;
+  a.scale = hi > lo ? double(bins) / (hi - lo) : 0.0;
+  return a;
+}
+
+/// The cost of a split: A(left) * n(left) + A(right) * n(right).
+OOC_HD inline double split_cost(double left_area, std::uint32_t left_count, double right_area,
+                                std::uint32_t right_count) {
+  return left_area * double(left_count) + right_area * double(right_count);
+}
+
+/// Bins a node of `count` triangles uses: no more than it has triangles (a small node
+/// gains nothing from empty bins, and sweeps fewer).
+OOC_HD inline std::uint32_t bins_for(std::uint32_t bins, std::uint64_t count) {
+  return count < bins ? std::uint32_t(count) : bins;
+}
+
+/// Smallest L with 2^L >= count (0 for count <= 1).
+OOC_HD inline std::uint32_t ceil_log2(std::uint64_t count) {
+  return count <= 1 ? 0u : 64u - std::uint32_t(count_leading_zeros64(count - 1));
+}
+
+/// True when a node at BFS depth `depth` over `count` triangles must split by count: the
+/// halvings left would otherwise not fit in `treelet_max_levels` levels.
+OOC_HD inline bool must_halve(std::uint32_t depth, std::uint64_t count) {
+  return depth + ceil_log2(count) + 1 >= treelet_max_levels;
+}
+
+/// Whether a node of `count` triangles and half area `area`, whose best split costs
+/// `split_cost`, is cheaper as a leaf (`leaf_size` allowing).
+OOC_HD inline bool leaf_is_cheaper(std::uint64_t count, std::uint32_t leaf_size, double area, double split_cost) {
+  return count <= leaf_size && double(count) * area <= area + split_cost;
+}
+
+}  // namespace sah
+
+/// Kernel: block r emits the binned-SAH treelet of root r of the round (see the file
+/// comment) into its room, in the format of EmitTreeletsKernel (ranges, links, level
+/// table, node count), and permutes the root's local indices into the treelet's order.
+struct SahTreeletsKernel {
+  static constexpr std::uint32_t block_threads = 64;  ///< Threads per block.
+  static constexpr std::uint32_t items = 2;           ///< Nodes a thread per scan.
+  /// Shared storage: the inner-flag scan.
+  struct Shared {
+    BlockScanStorage<std::uint32_t, block_threads> scan;  ///< Inner nodes a thread, then their output rank.
+  };
+  const std::uint32_t* first_slot;  ///< R + 1: root r's triangles are slots [first_slot[r], first_slot[r + 1]).
+  std::uint32_t* local_indices;     ///< 3 a slot (stage 3a); out: in the treelet's order.
+  const Vec3f* local_vertices;      ///< The round's vertices (stage 3a).
+  const std::uint32_t* vertex_base;  ///< R + 1: root r's first vertex.
+  Aabb* boxes;                      ///< Scratch, a slot: each local triangle's box.
+  std::uint32_t* order;             ///< Out, a slot: the local triangle at each position of its root.
+  std::uint32_t* scratch;           ///< Scratch, 3 a slot: partitions, then the index permutation.
+  NodeLink* ranges;                 ///< Room: per node its (first position, count).
+  NodeLink* links;                  ///< Room: the nodes' links.
+  std::uint32_t* level_table;       ///< Out: `treelet_level_words` a root.
+  std::uint32_t* node_count;        ///< Out: nodes of each treelet.
+  std::uint32_t leaf_size;          ///< Most triangles a leaf.
+  std::uint32_t bins;               ///< Bins an axis, 2 to `treelet_sah_max_bins`.
+
+  /// Splits node [first, first + count) of root positions `pos` (count >= 2) at depth
+  /// `depth`: returns the count of its left child after partitioning `pos`, or 0 when the
+  /// node stays a leaf.
+  OOC_HD std::uint32_t split_node(std::uint32_t* pos, std::uint32_t* tmp, const Aabb* box_of, std::uint32_t first,
+                                  std::uint32_t count, std::uint32_t depth) const {
+    if (sah::must_halve(depth, count)) return count <= leaf_size ? 0u : count / 2;
+    const std::uint32_t bins = sah::bins_for(this->bins, count);
+    sah::Extent node = sah::Extent::empty();
+    double clo[3] = {0, 0, 0}, chi[3] = {0, 0, 0};
+    for (std::uint32_t p = first; p < first + count; ++p) {
+      const Aabb& b = box_of[pos[p]];
+      node.grow(b);
+      for (int a = 0; a < 3; ++a) {
+        const double c = sah::centroid2(b, a);
+        if (p == first || c < clo[a]) clo[a] = c;
+        if (p == first || c > chi[a]) chi[a] = c;
+      }
+    }
+    sah::AxisBins axis[3];
+    for (int a = 0; a < 3; ++a) axis[a] = sah::axis_bins(clo[a], chi[a], bins);
+    sah::Extent bin_box[3][treelet_sah_max_bins];
+    std::uint32_t bin_count[3][treelet_sah_max_bins];
+    for (int a = 0; a < 3; ++a)
+      for (std::uint32_t k = 0; k < bins; ++k) {
+        bin_box[a][k] = sah::Extent::empty();
+        bin_count[a][k] = 0;
+      }
+    for (std::uint32_t p = first; p < first + count; ++p) {
+      const Aabb& b = box_of[pos[p]];
+      for (int a = 0; a < 3; ++a) {
+        if (axis[a].scale == 0.0) continue;
+        const std::uint32_t k = sah::bin_of(sah::centroid2(b, a), axis[a], bins);
+        bin_box[a][k].grow(b);
+        ++bin_count[a][k];
+      }
+    }
+    // Sweep: the right sides' areas from the last bin down, then the left sides up.
+    double best = 0.0;
+    int best_axis = -1;
+    std::uint32_t best_bin = 0;
+    for (int a = 0; a < 3; ++a) {
+      if (axis[a].scale == 0.0) continue;
+      double right_area[treelet_sah_max_bins];
+      std::uint32_t right_count[treelet_sah_max_bins];
+      sah::Extent right = sah::Extent::empty();
+      std::uint32_t n = 0;
+      for (std::uint32_t k = bins; k-- > 1;) {
+        right.grow(bin_box[a][k]);
+        n += bin_count[a][k];
+        right_area[k] = right.half_area();
+        right_count[k] = n;
+      }
+      sah::Extent left = sah::Extent::empty();
+      std::uint32_t m = 0;
+      for (std::uint32_t k = 1; k < bins; ++k) {
+        left.grow(bin_box[a][k - 1]);
+        m += bin_count[a][k - 1];
+        if (m == 0 || right_count[k] == 0) continue;
+        const double cost = sah::split_cost(left.half_area(), m, right_area[k], right_count[k]);
+        if (best_axis < 0 || cost < best) {
+          best = cost;
+          best_axis = a;
+          best_bin = k;
+        }
+      }
+    }
+    if (best_axis < 0) return count <= leaf_size ? 0u : count / 2;
+    if (sah::leaf_is_cheaper(count, leaf_size, node.half_area(), best)) return 0u;
+    // Stable partition: the left side in place, the right side through `tmp`.
+    std::uint32_t left = first, right = 0;
+    for (std::uint32_t p = first; p < first + count; ++p) {
+      const std::uint32_t tri = pos[p];
+      if (sah::bin_of(sah::centroid2(box_of[tri], best_axis), axis[best_axis], bins) < best_bin)
+        pos[left++] = tri;
+      else
+        tmp[right++] = tri;
+    }
+    for (std::uint32_t k = 0; k < right; ++k) pos[left + k] = tmp[k];
+    return left - first;
+  }
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    const std::uint64_t r = block.index();
+    const std::uint64_t slot0 = first_slot[r];
+    const std::uint32_t count = std::uint32_t(first_slot[r + 1] - slot0);
+    const std::uint64_t room = 2 * slot0 - r;  // 2c - 1 nodes a root before this one
+    NodeLink* rg = ranges + room;
+    NodeLink* ln = links + room;
+    std::uint32_t* table = level_table + r * treelet_level_words;
+    std::uint32_t* indices = local_indices + 3 * slot0;
+    const Vec3f* vertices = local_vertices + vertex_base[r];
+    Aabb* box_of = boxes + slot0;
+    std::uint32_t* pos = order + slot0;
+    std::uint32_t* tmp = scratch + 3 * slot0;
+
+    block.phase([&](std::uint32_t t) {
+      for (std::uint32_t i = t; i < count; i += block_threads) {
+        Aabb b = Aabb::empty();
+        for (std::uint32_t c = 0; c < 3; ++c) b.grow(vertices[indices[3 * i + c]]);
+        box_of[i] = b;
+        pos[i] = i;
+      }
+      if (t == 0) rg[0] = NodeLink{0, count};
+    });
+    // As EmitTreeletsKernel: [begin, end) the level's input queue, [end, next) its output.
+    std::uint32_t levels = 0, begin = 0, end = 1, next = 1;
+    constexpr std::uint32_t span = block_threads * items;
+    while (begin < end) {
+      OOC_ASSERT(levels < treelet_max_levels);
+      const std::uint32_t level = levels++;
+      block.phase([&](std::uint32_t t) {
+        if (t == 0) table[1 + level] = begin;
+      });
+      for (std::uint32_t chunk = begin; chunk < end; chunk += span) {
+        // Split each node (its positions are its own: no other thread touches them); an
+        // inner node keeps its left count in its link until its children have slots.
+        block.phase([&](std::uint32_t t) {
+          std::uint32_t inner = 0;
+          for (std::uint32_t k = 0; k < items; ++k) {
+            const std::uint32_t i = chunk + t * items + k;
+            if (i >= end) break;
+            const NodeLink node = rg[i];
+            const std::uint32_t left =
+                node.count < 2 ? 0u : split_node(pos, tmp, box_of, node.index, node.count, level);
+            ln[i] = left == 0 ? node : NodeLink{left, 0};
+            inner += left == 0 ? 0u : 1u;
+          }
+          shared.scan.items[t] = inner;
+        });
+        const std::uint32_t inner = block_exclusive_scan(block, shared.scan, Plus{}, 0u);
+        block.phase([&](std::uint32_t t) {
+          std::uint32_t at = next + 2 * shared.scan.items[t];
+          for (std::uint32_t k = 0; k < items; ++k) {
+            const std::uint32_t i = chunk + t * items + k;
+            if (i >= end) return;
+            if (!ln[i].is_inner()) continue;
+            const NodeLink node = rg[i];
+            const std::uint32_t left = ln[i].index;
+            rg[at] = NodeLink{node.index, left};
+            rg[at + 1] = NodeLink{node.index + left, node.count - left};
+            ln[i] = NodeLink{at, 0};
+            at += 2;
+          }
+        });
+        next += 2 * inner;
+      }
+      begin = end;
+      end = next;
+    }
+    // The local indices in the treelet's order.
+    block.phase([&](std::uint32_t t) {
+      for (std::uint32_t p = t; p < count; p += block_threads)
+        for (std::uint32_t c = 0; c < 3; ++c) tmp[3 * p + c] = indices[3 * pos[p] + c];
+      if (t == 0) {
+        table[0] = levels;
+        table[1 + levels] = end;
+        node_count[r] = end;
+      }
+    });
+    block.phase([&](std::uint32_t t) {
+      for (std::uint32_t w = t; w < 3 * count; w += block_threads) indices[w] = tmp[w];
+    });
+  }
+};
+
+/// Arena bytes the SAH step adds to a stage-3b round of M triangles: boxes, the order
+/// and the scratch.
+template <class Device>
+std::uint64_t treelet_sah_round_bytes(std::uint64_t m) {
+  using Arena = DeviceArena<Device>;
+  return Arena::template footprint<Aabb>(m) + Arena::template footprint<std::uint32_t>(m) +
+         Arena::template footprint<std::uint32_t>(3 * m);
+}
+
+}  // namespace ooc
