@@ -220,6 +220,32 @@ TEST_CASE("trace: closest hits agree with Embree on the bunny and procedural sce
   }
 }
 
+TEST_CASE("trace: hierarchies with SAH treelets (stage 3b's quality step) agree with Embree and brute force") {
+  for (const std::string spec : {"bunny", "builtin:shelves:copies=1:shelves=1"}) {
+    CAPTURE(spec);
+    const ooc::LoadedScene loaded =
+        ooc::load_scene(spec == "bunny" ? std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj" : spec);
+    const ooc::TriangleView view = loaded.scene.view();
+    for (std::uint32_t leaf : {1u, 4u}) {
+      CAPTURE(leaf);
+      auto device = ooc_test::make_device();
+      ooc::HlbvhBuildConfig config;
+      config.treelet_sah_bins = 16;
+      config.leaf_size = leaf;
+      config.page_elements = 2048;
+      ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 64ull << 20);
+      const ooc::Hlbvh h = ooc::build_hlbvh(arena, loaded.scene, config);
+      const std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 5000, 23);
+      const std::vector<Hit> ours = trace_on(device, h, rays, total_treelet_bytes(h) / 4);
+      check_against_embree(view, rays, ours, spec + " (SAH treelets)");
+      bool same = true;  // the traversal culls nothing a brute-force search would hit
+      for (std::size_t i = 0; i < rays.size(); i += 50)
+        same = same && ooc_test::same_hit(ours[i], ooc_test::brute_force_hit(h, view, rays[i]));
+      CHECK(same);
+    }
+  }
+}
+
 #ifdef OOC_MODELS_DIR
 TEST_CASE("trace: closest hits agree with Embree on every shared model") {
   for (const char* name : {"cow", "fandisk", "spot", "stanford-bunny", "suzanne", "teapot"}) {
