@@ -91,6 +91,14 @@ std::uint64_t expected_pair_uploads(std::uint64_t n, std::uint64_t bucket) {
 
 void check_traffic(const Result& r, std::uint64_t n) {
   const std::uint64_t pair_bytes = sizeof(std::uint64_t) + sizeof(std::uint32_t);
+  if (r.stats.resident) {
+    // The runs stayed in the arena: every pair went up once and came back once (the host
+    // also reads the radix sort's skip flags).
+    CHECK(r.stats.traffic.to_device.bytes == n * pair_bytes);
+    CHECK(r.stats.traffic.to_host.bytes >= n * pair_bytes);
+    CHECK(r.stats.traffic.to_host.bytes < n * pair_bytes + 4096);
+    return;
+  }
   // Every pair crosses each way exactly as often as the bucket and merge steps need: the
   // samples and the sub-arrays of the rank searches are never uploaded again.
   CHECK(r.stats.traffic.to_device.bytes == expected_pair_uploads(n, r.stats.bucket_pairs) * pair_bytes);
@@ -138,12 +146,51 @@ TEST_CASE("out-of-core sort: small arenas take the sampled merge, large ones the
   check_against_stable_sort(input, big);
   CHECK(big.stats.buckets == 1);
   CHECK(big.stats.merge_levels == 0);
+  CHECK_FALSE(big.stats.resident);  // one bucket: nothing to keep between levels
   config.bucket_pairs = 30000;  // not a multiple of the stride: rounded down to one
+  // 3 MB: the first level's runs merge in-core (uploaded), the larger ones sampled; the
+  // arena cannot keep the 2.4 MB of pairs twice.
+  Result middle = run_sort(input, 3u << 20, config, options);
+  check_against_stable_sort(input, middle);
+  check_traffic(middle, input.size());
+  CHECK_FALSE(middle.stats.resident);
+  CHECK(middle.stats.in_core_merges > 0);
+  CHECK(middle.stats.sampled_merges > 0);
+  // 64 MB hold the pairs twice: the runs stay in the arena between levels.
   Result fits = run_sort(input, 64u << 20, config, options);
   check_against_stable_sort(input, fits);
+  check_traffic(fits, input.size());
+  CHECK(fits.stats.resident);
   CHECK(fits.stats.bucket_pairs % fits.stats.sample_stride == 0);
+  CHECK(fits.stats.buckets > 4);
   CHECK(fits.stats.in_core_merges > 0);
   CHECK(fits.stats.sampled_merges == 0);
+}
+
+TEST_CASE("out-of-core sort with the runs resident equals std::stable_sort, bit-identical on every device") {
+  // Small buckets, so that the levels merge runs of every width, an odd run out included.
+  ooc::OutOfCoreSortConfig config;
+  config.sample_stride = 256;
+  config.bucket_pairs = 1000;
+  for (Pattern pattern : {Pattern::random64, Pattern::few_distinct, Pattern::reversed, Pattern::max_keys}) {
+    for (std::uint64_t n : {1001ull, 7000ull, 40961ull}) {
+      CAPTURE(int(pattern));
+      CAPTURE(n);
+      const auto input = make_keys(pattern, n, n + std::uint64_t(pattern));
+      const std::uint64_t capacity = 4 * n * 12 + (1u << 20);
+      Result reference = run_sort(input, capacity, config, ooc_test::make_device().options());
+      check_against_stable_sort(input, reference);
+      check_traffic(reference, n);
+      CHECK(reference.stats.resident);
+      CHECK(reference.stats.buckets > 1);
+      if (n != 40961) continue;  // the device sweep on the largest size only
+      for (const auto& options : ooc_test::equivalent_device_options()) {
+        Result r = run_sort(input, capacity, config, options);
+        CHECK(r.keys == reference.keys);
+        CHECK(r.values == reference.values);
+      }
+    }
+  }
 }
 
 TEST_CASE("out-of-core sort: bit-identical on every device, a too-small arena names the minimum") {

@@ -96,10 +96,13 @@ struct RadixUpsweepKernel {
     });
     // Counting commutes, so the shared atomics leave the same counts in any order.
     block.phase([&](std::uint32_t t) {
+      const Key* const in = keys;  // in locals: the compiler cannot prove the counts do not alias the fields
+      const std::uint32_t s = shift;
+      const Key m = mask;
       std::uint64_t begin, end;
       radix_run<items_per_thread>(base, t, n, begin, end);
       for (std::uint64_t i = begin; i < end; ++i)
-        block.block_atomic_add(&shared.counts[std::uint32_t((keys[i] >> shift) & mask)], 1u);
+        block.block_atomic_add(&shared.counts[std::uint32_t((in[i] >> s) & m)], 1u);
     });
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t d = t; d < radix_digits; d += radix_block_threads)
@@ -163,13 +166,18 @@ struct RadixDownsweepKernel {
     const std::uint64_t base = std::uint64_t(block.index()) * tile_items;
     const std::uint64_t tiles = block.grid_blocks();
     const std::uint32_t tile_count = std::uint32_t(n - base < tile_items ? n - base : tile_items);
-    // Step 1: each thread counts the digits of its own run.
+    // Step 1: each thread counts the digits of its own run. (The phases copy the fields
+    // they stream over to locals: the compiler cannot prove that the stores to shared or
+    // output memory leave the kernel object alone, and reloaded them after every store.)
     block.phase([&](std::uint32_t t) {
+      const Key* const in = keys_in;
+      const std::uint32_t s = shift;
+      const Key m = mask;
       std::uint16_t* mine = shared.rank[t];
       for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = 0;
       std::uint64_t begin, end;
       radix_run<items_per_thread>(base, t, n, begin, end);
-      for (std::uint64_t i = begin; i < end; ++i) ++mine[std::uint32_t((keys_in[i] >> shift) & mask)];
+      for (std::uint64_t i = begin; i < end; ++i) ++mine[std::uint32_t((in[i] >> s) & m)];
     });
     // Step 2: per digit, an exclusive scan of the counts across threads (in thread order)
     // gives each thread's first rank among the tile's items of that digit. Thread t owns
@@ -207,26 +215,49 @@ struct RadixDownsweepKernel {
     });
     // Step 4: each thread moves its run, in order, to its ranks in the sorted tile.
     block.phase([&](std::uint32_t t) {
+      const Key* const in = keys_in;
+      const Value* const in_values = values_in;
+      const std::uint32_t s = shift;
+      const Key m = mask;
       std::uint16_t* mine = shared.rank[t];
       std::uint64_t begin, end;
       radix_run<items_per_thread>(base, t, n, begin, end);
-      for (std::uint64_t i = begin; i < end; ++i) {
-        const Key k = keys_in[i];
-        const std::uint32_t d = std::uint32_t((k >> shift) & mask);
-        const std::uint32_t local = shared.digit_start[d] + mine[d]++;
-        shared.staged_keys[local] = k;
-        if (values_in != nullptr) shared.staged_values[local] = values_in[i];
+      if (in_values != nullptr) {
+        for (std::uint64_t i = begin; i < end; ++i) {
+          const Key k = in[i];
+          const std::uint32_t d = std::uint32_t((k >> s) & m);
+          const std::uint32_t local = shared.digit_start[d] + mine[d]++;
+          shared.staged_keys[local] = k;
+          shared.staged_values[local] = in_values[i];
+        }
+      } else {
+        for (std::uint64_t i = begin; i < end; ++i) {
+          const Key k = in[i];
+          const std::uint32_t d = std::uint32_t((k >> s) & m);
+          shared.staged_keys[shared.digit_start[d] + mine[d]++] = k;
+        }
       }
     });
     // Step 5: the sorted tile goes out, each digit's run to consecutive slots.
     block.phase([&](std::uint32_t t) {
       const std::uint32_t begin = t * items_per_thread;
       const std::uint32_t end = begin + items_per_thread < tile_count ? begin + items_per_thread : tile_count;
-      for (std::uint32_t j = begin; j < end; ++j) {
-        const Key k = shared.staged_keys[j];
-        const std::uint32_t slot = shared.slot_base[std::uint32_t((k >> shift) & mask)] + j;
-        keys_out[slot] = k;
-        if (values_in != nullptr) values_out[slot] = shared.staged_values[j];
+      Key* const out = keys_out;
+      Value* const out_values = values_out;
+      const std::uint32_t s = shift;
+      const Key m = mask;
+      if (values_in != nullptr) {
+        for (std::uint32_t j = begin; j < end; ++j) {
+          const Key k = shared.staged_keys[j];
+          const std::uint32_t slot = shared.slot_base[std::uint32_t((k >> s) & m)] + j;
+          out[slot] = k;
+          out_values[slot] = shared.staged_values[j];
+        }
+      } else {
+        for (std::uint32_t j = begin; j < end; ++j) {
+          const Key k = shared.staged_keys[j];
+          out[shared.slot_base[std::uint32_t((k >> s) & m)] + j] = k;
+        }
       }
     });
   }

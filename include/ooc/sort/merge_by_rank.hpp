@@ -7,6 +7,7 @@
 #pragma once
 
 #include <cstdint>
+#include <type_traits>
 
 #include "ooc/config.hpp"
 #include "ooc/device/kernel.hpp"
@@ -31,6 +32,24 @@ OOC_HD OOC_FORCE_INLINE std::uint64_t rank_in(const Key* run, std::uint64_t begi
   return begin;
 }
 
+/// `pick ? a : b` for `pick` 0 or 1, without a branch: GCC turns a select of two loaded
+/// values into a branch, which a merge of random keys mispredicts every other element.
+template <class T>
+OOC_HD OOC_FORCE_INLINE const T* select_pointer(std::uint64_t pick, const T* a, const T* b) {
+  const std::uintptr_t mask = std::uintptr_t(0) - std::uintptr_t(pick);
+  return reinterpret_cast<const T*>((reinterpret_cast<std::uintptr_t>(a) & mask) |
+                                    (reinterpret_cast<std::uintptr_t>(b) & ~mask));
+}
+
+/// `pick ? a : b` for `pick` 0 or 1 and unsigned integers, without a branch (see
+/// `select_pointer`).
+template <class T>
+OOC_HD OOC_FORCE_INLINE T select_loaded(std::uint64_t pick, T a, T b) {
+  static_assert(std::is_unsigned_v<T>, "keys are unsigned integers");
+  const T mask = T(0) - T(pick);
+  return T((a & mask) | (b & ~mask));
+}
+
 }  // namespace detail
 
 /// The number of left elements among the first `diagonal` outputs of the stable merge of
@@ -53,14 +72,16 @@ OOC_HD OOC_FORCE_INLINE std::uint64_t merge_path_split(const Key* left, std::uin
 }
 
 /// Kernel of `merge_by_rank`: each thread writes `items_per_thread` consecutive output
-/// slots. Its first slot's split between the runs comes from one binary search (the
-/// ranks of the elements there); from there a two-pointer walk hands every element its
-/// slot P + R — its position in its own run plus its rank in the other — exactly the
-/// slots of Figure 2, at a compare per element instead of a binary search.
+/// slots. Its first slot's split between the runs comes from one binary search (the ranks
+/// of the elements there); from there a two-pointer walk hands every element its slot
+/// P + R — its position in its own run plus its rank in the other — exactly the slots of
+/// Figure 2, at a compare per element instead of a binary search.
 template <class Key, class Value>
 struct MergeByRankKernel {
-  static constexpr std::uint32_t block_threads = 64;
-  static constexpr std::uint32_t items_per_thread = 256;  ///< Consecutive output slots a thread writes.
+  static constexpr std::uint32_t block_threads = 16;
+  /// Consecutive output slots a thread writes: 1024 (instead of 256) shrink the searches'
+  /// share; a block still covers only 16K slots, so small merges spread over the workers.
+  static constexpr std::uint32_t items_per_thread = 1024;
 
   const Key* left_keys;
   const Value* left_values;
@@ -74,24 +95,41 @@ struct MergeByRankKernel {
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
-      const std::uint64_t total = left_count + right_count;
+      // The views in locals: the stores below could alias the kernel's own fields as far
+      // as the compiler knows, which made it reload every pointer after every store.
+      const Key* const lk = left_keys;
+      const Value* const lv = left_values;
+      const Key* const rk = right_keys;
+      const Value* const rv = right_values;
+      Key* const ok = out_keys;
+      Value* const ov = out_values;
+      const std::uint64_t ln = left_count, rn = right_count, total = ln + rn;
       const std::uint64_t first = block.global_thread(t) * items_per_thread;
       if (first >= total) return;
       const std::uint64_t last = first + items_per_thread < total ? first + items_per_thread : total;
-      std::uint64_t i = merge_path_split(left_keys, left_count, right_keys, right_count, first);
+      std::uint64_t i = merge_path_split(lk, ln, rk, rn, first);
       std::uint64_t j = first - i;
-      for (std::uint64_t slot = first; slot < last; ++slot) {
-        // Ties go left, so the merge is stable.
-        const bool take_left = i < left_count && (j >= right_count || !(right_keys[j] < left_keys[i]));
-        if (take_left) {
-          out_keys[slot] = left_keys[i];
-          out_values[slot] = left_values[i];
-          ++i;
-        } else {
-          out_keys[slot] = right_keys[j];
-          out_values[slot] = right_values[j];
-          ++j;
-        }
+      std::uint64_t slot = first;
+      // While both runs have elements: a branch-free step (which run a random merge takes
+      // from is unpredictable, and a mispredicted branch costs more than the step). Ties
+      // go left, so the merge is stable.
+      while (slot < last && i < ln && j < rn) {
+        const Key a = lk[i], b = rk[j];
+        const std::uint64_t tl = !(b < a) ? 1 : 0;
+        ok[slot] = detail::select_loaded(tl, a, b);
+        ov[slot] = *detail::select_pointer(tl, lv + i, rv + j);
+        i += tl;
+        j += 1 - tl;
+        ++slot;
+      }
+      // One run is exhausted: the rest of the thread's slots come from the other.
+      for (; slot < last && i < ln; ++slot, ++i) {
+        ok[slot] = lk[i];
+        ov[slot] = lv[i];
+      }
+      for (; slot < last; ++slot, ++j) {
+        ok[slot] = rk[j];
+        ov[slot] = rv[j];
       }
     });
   }

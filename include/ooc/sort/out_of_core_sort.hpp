@@ -57,6 +57,7 @@ struct OutOfCoreSortStats {
   std::uint64_t in_core_merges = 0;  ///< Merges of two runs that fit the arena together.
   std::uint64_t sampled_merges = 0;  ///< Hagerup–Rüb merges.
   std::uint64_t sampled_rounds = 0;  ///< Rounds of the sampled merges.
+  bool resident = false;             ///< The runs stayed in the arena between levels (it held the pairs twice beside a bucket sort).
   double bucket_seconds = 0.0;       ///< Wall time of the bucket sorts.
   double merge_seconds = 0.0;        ///< Wall time of the merge levels.
   TrafficCounts traffic;             ///< Bytes and transfers the sort moved.
@@ -106,6 +107,12 @@ class OutOfCoreSorter {
     const std::uint64_t carries = 2 * (Arena::template footprint<Key>(2 * stride) +
                                        Arena::template footprint<Value>(2 * stride));
     return pairs + carries + Arena::template footprint<std::uint64_t>(1);
+  }
+  /// Arena bytes of a sort that keeps all n pairs in the arena: the runs, the merge output
+  /// and one bucket sort's radix temp.
+  static std::uint64_t resident_bytes(std::uint64_t n, std::uint64_t bucket_pairs) {
+    return 2 * (Arena::template footprint<Key>(n) + Arena::template footprint<Value>(n)) + Arena::alignment +
+           align_temp_bytes(device_radix_sort_temp_bytes<Key, Value>(bucket_pairs));
   }
   /// Arena bytes a sort of n pairs with stride b needs at the least.
   static std::uint64_t min_bytes(std::uint64_t n, std::uint64_t stride) {
@@ -161,6 +168,14 @@ class OutOfCoreSorter {
     stats.sample_stride = std::uint32_t(p.stride);
     stats.buckets = blocks_for(n, p.bucket_pairs);
     while ((std::uint64_t(1) << stats.merge_levels) < stats.buckets) ++stats.merge_levels;
+
+    // An arena that holds the pairs twice beside a bucket sort keeps the runs between
+    // levels: each pair is uploaded and downloaded once, and no level waits on transfers.
+    if (stats.buckets > 1 && resident_bytes(n, p.bucket_pairs) <= arena_.largest_free_block()) {
+      sort_resident(keys, values, n, p.bucket_pairs, stats);
+      stats.traffic = arena_.traffic().total() - before;
+      return stats;
+    }
 
     ArenaScope<Device> scope(arena_);
     samples_ = scope.template allocate<Key>(blocks_for(n, stride_) + 1, "sort.samples");
@@ -238,6 +253,49 @@ class OutOfCoreSorter {
       arena_.download(out_keys + first, bucket_keys, 0, count, "sort.bucket");
       arena_.download(out_values + first, bucket_values, 0, count, "sort.bucket");
     }
+  }
+
+  /// The sort with every run in the arena: buckets uploaded and sorted in place, the
+  /// levels merged by rank from one device array into the other, the result downloaded.
+  /// The same buckets and merges as the out-of-core path, so the same (stable) order.
+  void sort_resident(Key* keys, Value* values, std::uint64_t n, std::uint64_t bucket_pairs,
+                     OutOfCoreSortStats& stats) {
+    stats.resident = true;
+    auto device = arena_.counted_device("sort.bucket_sort");
+    ArenaScope<Device> scope(arena_);
+    PairSpan runs = allocate_pairs(scope, n, "sort.resident_runs");
+    PairSpan merged = allocate_pairs(scope, n, "sort.resident_merged");
+    const std::size_t temp_bytes = device_radix_sort_temp_bytes<Key, Value>(bucket_pairs);
+    auto temp = scope.template allocate<unsigned char>(temp_bytes, "sort.radix_temp");
+    auto start = std::chrono::steady_clock::now();
+    for (std::uint64_t first = 0; first < n; first += bucket_pairs) {
+      const std::uint64_t count = std::min(bucket_pairs, n - first);
+      upload_pairs(runs, first, keys + first, values + first, count);
+      device_radix_sort_pairs(device, runs.keys.data + first, runs.values.data + first, count, temp.data,
+                              temp_bytes);
+    }
+    stats.bucket_seconds = seconds_since(start);
+    start = std::chrono::steady_clock::now();
+    Device& raw = arena_.device();
+    for (std::uint64_t width = bucket_pairs; width < n; width *= 2) {
+      for (std::uint64_t first = 0; first < n; first += 2 * width) {
+        const std::uint64_t left_count = std::min(width, n - first);
+        const std::uint64_t right_count = std::min(width, n - first - left_count);
+        if (right_count == 0) {  // no partner at this level: the run moves over as it is
+          raw.copy_on_device(merged.keys.data + first, runs.keys.data + first, left_count * sizeof(Key));
+          raw.copy_on_device(merged.values.data + first, runs.values.data + first, left_count * sizeof(Value));
+          continue;
+        }
+        merge_by_rank(raw, runs.keys.data + first, runs.values.data + first, left_count,
+                      runs.keys.data + first + left_count, runs.values.data + first + left_count, right_count,
+                      merged.keys.data + first, merged.values.data + first, "sort.merge_resident");
+        ++stats.in_core_merges;
+      }
+      std::swap(runs, merged);
+    }
+    arena_.download(keys, runs.keys, 0, n, "sort.result");
+    arena_.download(values, runs.values, 0, n, "sort.result");
+    stats.merge_seconds = seconds_since(start);
   }
 
   /// One merged sample as the host plans rounds with it: where it is in its own run, and
