@@ -11,11 +11,14 @@
 //
 //   ooc_build            triangles -> the HLBVH layout through the arena (every stage);
 //                        h2d/d2h bytes a triangle, the structure's bytes a triangle
+//   ooc_build_sah        the same with stage 3b's SAH quality step (issue 8), at large-
+//                        root thresholds of 2^k triangles; its SAH over Embree MEDIUM's
 //   reference_hierarchy  sorted codes and boxes -> tree (emission and refit only)
 //   reference_full       triangles -> boxes, codes, sort, tree (all serial)
 //   embree_commit        rtcCommitScene on a filled scene (buffer copies not timed)
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -111,6 +114,33 @@ void BM_ooc_build(benchmark::State& state) {
   for (const ooc::BuildStageFigures& s : stats.stages) state.counters[s.name + "_ms"] = s.seconds * 1e3;
 }
 
+// The in-core build with binned-SAH treelets of range(1) bins an axis and a large-root
+// threshold of 2^range(2) triangles (2^30: the whole scene one treelet), leaf size 1.
+void BM_ooc_build_sah(benchmark::State& state) {
+  using Device = ooc::CpuSimtDevice;
+  const std::int64_t millions = state.range(0);
+  const ooc::Scene& scene = scene_of(millions);
+  const std::uint64_t n = scene.triangle_count();
+  ooc::HlbvhBuildConfig config;
+  config.treelet_sah_bins = std::uint32_t(state.range(1));
+  config.large_root_threshold = std::uint64_t(1) << state.range(2);
+  Device device;
+  // Stage 3 takes about 240 arena bytes a triangle of its largest root with the step.
+  ooc::DeviceArena<Device> arena(device, std::max<std::uint64_t>(8 * scene.bytes(), 320 * n));
+  ooc::HlbvhBuildStats stats;
+  ooc::Hlbvh h;
+  for (auto _ : state) {
+    h = ooc::Hlbvh{};
+    h = ooc::build_hlbvh(arena, scene, config, &stats);
+    benchmark::DoNotOptimize(h.segments.data());
+  }
+  const double sah = ooc::sah_cost(ooc::hlbvh_canonical_tree(h));
+  set_counters(state, n, sah);
+  state.counters["sah_vs_medium"] = sah / embree_sah(millions, RTC_BUILD_QUALITY_MEDIUM);
+  state.counters["large_roots"] = double(stats.large_roots);
+  for (const ooc::BuildStageFigures& s : stats.stages) state.counters[s.name + "_ms"] = s.seconds * 1e3;
+}
+
 void BM_reference_hierarchy(benchmark::State& state) {
   const ooc::ReferenceInput& in = input_of(state.range(0));
   const std::uint64_t n = in.codes.size();
@@ -163,6 +193,11 @@ void BM_embree_commit_medium(benchmark::State& state) { BM_embree_commit(state, 
 BENCHMARK(BM_ooc_build)
     ->ArgNames({"Mtris", "arena_fraction"})
     ->ArgsProduct({{1, 4, 16}, {0, 4, 16}})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
+BENCHMARK(BM_ooc_build_sah)
+    ->ArgNames({"Mtris", "bins", "threshold_log2"})
+    ->ArgsProduct({{1, 4}, {16, 32}, {14, 20, 30}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_reference_hierarchy)->ArgName("Mtris")->Arg(1)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();
