@@ -48,6 +48,7 @@
 #include <ctime>
 #include <dirent.h>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <memory>
 #include <sstream>
@@ -250,6 +251,11 @@ std::vector<Setting> make_settings(bool quick) {
       quick ? std::vector<std::uint64_t>{65536} : std::vector<std::uint64_t>{65536, 262144};
   for (std::uint64_t t : thresholds)
     add("threshold", "threshold=" + elements_label(t), [t](ooc::HlbvhBuildConfig& c) { c.large_root_threshold = t; });
+  // The in-core quality step of stage 3b: binned SAH inside each large root's treelet.
+  const std::vector<std::uint32_t> bins =
+      quick ? std::vector<std::uint32_t>{16} : std::vector<std::uint32_t>{8, 16, 32};
+  for (std::uint32_t b : bins)
+    add("sah_bins", "sah_bins=" + std::to_string(b), [b](ooc::HlbvhBuildConfig& c) { c.treelet_sah_bins = b; });
   add("test", "test=fast", none, ooc::TriangleTest::fast);
   // Presets: what a user would set together.
   add(
@@ -260,7 +266,15 @@ std::vector<Setting> make_settings(bool quick) {
       },
       ooc::TriangleTest::fast);
   add("preset", "final", [](ooc::HlbvhBuildConfig& c) {
+    c.treelet_sah_bins = 16;
     c.large_root_threshold = 262144;
+    c.leaf_size = 4;
+  });
+  // The same with treelets small enough for 16-bit local indices (at most 65,536
+  // vertices a treelet; 256K-triangle treelets need 32-bit ones, about 6 bytes a triangle more).
+  add("preset", "final-64K", [](ooc::HlbvhBuildConfig& c) {
+    c.treelet_sah_bins = 16;
+    c.large_root_threshold = 65536;
     c.leaf_size = 4;
   });
   return out;
@@ -384,25 +398,46 @@ struct Row {
   double build_s = 0, build_s_min = 0, build_mtris = 0, sah = 0, sah_x_medium = 0, rate_x_medium = 0, bytes_per_tri = 0;
   int valid = -1;  // 1 valid, 0 not, -1 not checked (Embree)
   double trace_mrays = 0, agree = 0, render_s = 0;
+  // Ratios to the paper's defaults measured alternately with them (see Baseline): build
+  // time, traversal rate and frame time over the default's from the same minutes.
+  double build_x_default = 1, trace_x_default = 1, frame_x_default = 1;
   std::uint64_t nonfinite = 0;
   std::vector<double> rmse;          // at 1, 2, 4, ... spp
   std::vector<double> render_time;   // cumulative render seconds at those spp
 };
 
+/// A closest-hit tracer behind a std::function (the path tracer takes any `trace`).
+struct FunctionTracer {
+  std::function<void(const ooc::Ray*, ooc::Hit*, std::uint64_t)> fn;
+  void trace(const ooc::Ray* rays, ooc::Hit* hits, std::uint64_t n) { fn(rays, hits, n); }
+};
+
+/// The paper's defaults, kept alive for a whole scene: every other row times its traversal
+/// and its frames alternately with the default's, and reports the ratio of each pair's
+/// (median over pairs) beside its own figure. On a shared machine the load changes from
+/// minute to minute; a ratio of two runs a few milliseconds apart is what stays.
+struct Baseline {
+  FunctionTracer tracer;
+  std::unique_ptr<ooc::PathTracer<Device>> renderer;
+};
+
 /// Renders `spp` frames through `tracer` and records the error against `reference` after
 /// 1, 2, 4, ... frames. The time a frame is the median over the frames (every frame does
 /// the same work with other random numbers, so the median resists a busy machine's
-/// bursts), and the render time at k samples is k of them.
+/// bursts), and the render time at k samples is k of them. With a baseline, each frame
+/// follows one of the baseline's.
 template <class Tracer>
 void measure_render(Device& device, const StudyScene& s, const Options& o, const ooc::Image& reference, Tracer& tracer,
-                    Row& row) {
+                    Row& row, Baseline* base) {
   ooc::PathTracerConfig config;
   config.width = o.width;
   config.height = o.height;
   ooc::PathTracer<Device> pt(device, s.camera, config);
-  std::vector<double> frame_seconds;
+  std::vector<double> frame_seconds, ratios;
   for (std::uint32_t f = 1; f <= o.spp; ++f) {
+    const double before = base != nullptr ? base->renderer->render_frame(base->tracer).seconds : 0.0;
     frame_seconds.push_back(pt.render_frame(tracer).seconds);
+    if (base != nullptr) ratios.push_back(frame_seconds.back() / before);
     if ((f & (f - 1)) == 0) {
       const ooc::Image image = pt.image();
       row.rmse.push_back(rmse(image, reference));
@@ -410,22 +445,35 @@ void measure_render(Device& device, const StudyScene& s, const Options& o, const
     }
   }
   row.render_s = median(frame_seconds);
+  row.frame_x_default = base != nullptr ? median(ratios) : 1.0;
   for (std::uint32_t k = 1; k <= o.spp; k *= 2) row.render_time.push_back(double(k) * row.render_s);
 }
 
-/// Median rate (rays/s) of `reps` traces of `rays` after one untimed trace; hits of the
-/// last trace in `hits`.
+/// Median rate (rays/s) of `reps` traces of `rays` after one untimed trace into `row`, and
+/// with a baseline the median ratio to the baseline's rate, each trace right after one of
+/// the baseline's; hits of the last trace in `hits`.
 template <class Trace>
-double measure_trace(const std::vector<ooc::Ray>& rays, std::vector<ooc::Hit>& hits, int reps, Trace&& trace) {
+void measure_trace(const std::vector<ooc::Ray>& rays, std::vector<ooc::Hit>& hits, int reps, Trace&& trace,
+                   Baseline* base, Row& row) {
   hits.assign(rays.size(), ooc::Hit{});
+  std::vector<ooc::Hit> base_hits(base != nullptr ? rays.size() : 0);
   trace(rays.data(), hits.data(), rays.size());
-  std::vector<double> rates;
+  std::vector<double> rates, ratios;
   for (int r = 0; r < reps; ++r) {
+    double before = 0.0;
+    if (base != nullptr) {
+      const auto start = clock_type::now();
+      base->tracer.trace(rays.data(), base_hits.data(), rays.size());
+      before = seconds_since(start);
+    }
     const auto start = clock_type::now();
     trace(rays.data(), hits.data(), rays.size());
-    rates.push_back(double(rays.size()) / seconds_since(start));
+    const double t = seconds_since(start);
+    rates.push_back(double(rays.size()) / t);
+    if (base != nullptr) ratios.push_back(before / t);
   }
-  return median(rates);
+  row.trace_mrays = 1e-6 * median(rates);
+  row.trace_x_default = base != nullptr ? median(ratios) : 1.0;
 }
 
 double agreement(const std::vector<ooc::Hit>& a, const std::vector<ooc::Hit>& b) {
@@ -492,6 +540,33 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     ooc::refit_tree_boxes(et.tree, [&](std::uint64_t i) { return boxes[et.order[i]]; });
     return embree_sah[key] = ooc::sah_cost(et.tree);
   };
+  // The baseline: the paper's defaults (settings[0]), built through the arena every build
+  // of this scene uses (which it also warms), traced in-core, rendered, for the whole scene.
+  // One arena for every build: 8x the scene's bytes holds the scene, the sort and stages
+  // 1-2 in one piece (bench_build's "everything"), and at least 256 MiB so that stage 1's
+  // descriptor at 20 bits fits and the root-bits knob means what it says.
+  const std::uint64_t arena_bytes = std::max<std::uint64_t>(8 * s.scene.bytes(), std::uint64_t(256) << 20);
+  ooc::DeviceArena<Device> arena(device, arena_bytes);
+  // The in-core device tracer: a slot for every treelet, all preloaded; room beside the
+  // slots for the top nodes and a batch of the rays (as bench_trace sizes it).
+  auto tracer_arena_bytes = [](const ooc::Hlbvh& h) {
+    return ooc::HlbvhTracer<Device>::everything_bytes(h) + h.structure_bytes() / 8 + (std::uint64_t(96) << 20);
+  };
+  const ooc::Hlbvh base_h = ooc::build_hlbvh(arena, s.scene, settings.front().build);
+  ooc::DeviceArena<Device> base_arena(device, tracer_arena_bytes(base_h));
+  ooc::TracerConfig base_config;
+  base_config.triangle_test = settings.front().test;
+  ooc::HlbvhTracer<Device> base_tracer(base_arena, base_h, base_config);
+  Baseline baseline;
+  baseline.tracer.fn = [&](const ooc::Ray* r, ooc::Hit* h, std::uint64_t k) { base_tracer.trace(r, h, k); };
+  {
+    ooc::PathTracerConfig config;
+    config.width = o.width;
+    config.height = o.height;
+    baseline.renderer = std::make_unique<ooc::PathTracer<Device>>(device, s.camera, config);
+    baseline.renderer->render_frame(baseline.tracer);  // warm
+  }
+
   // Build times are taken in rounds over every builder (round r times each once), here
   // and for our settings below: on a shared machine the load drifts, and interleaving
   // spreads it over all of them alike instead of favouring whoever ran in a quiet minute.
@@ -521,11 +596,11 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     // Traversal and render through Embree's own tree of this quality.
     ooc_test::EmbreeTracer tracer(s.scene, o.threads, q);
     std::vector<ooc::Hit> hits;
-    row.trace_mrays = 1e-6 * measure_trace(rays, hits, o.reps, [&](const ooc::Ray* r, ooc::Hit* h, std::uint64_t k) {
-                        tracer.trace(r, h, k);
-                      });
+    measure_trace(
+        rays, hits, o.reps, [&](const ooc::Ray* r, ooc::Hit* h, std::uint64_t k) { tracer.trace(r, h, k); }, &baseline,
+        row);
     row.agree = agreement(hits, embree_hits);
-    measure_render(device, s, o, reference, tracer, row);
+    measure_render(device, s, o, reference, tracer, row, &baseline);
     for (std::uint32_t leaf : {1u, 4u}) {
       Row r = row;
       r.leaf = leaf;
@@ -539,15 +614,12 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     r.rate_x_medium = r.build_mtris / medium_rate;
   }
 
-  // Our settings. One arena for every build: 8x the scene's bytes holds the scene, the
-  // sort and stages 1-2 in one piece (bench_build's "everything"), and at least 256 MiB so
-  // that stage 1's descriptor at 20 bits fits and the root-bits knob means what it says.
-  // First each setting's tree (an untimed build: it also warms the arena), its figures,
-  // traversal and render; then the timed builds, in rounds.
-  const std::uint64_t arena_bytes = std::max<std::uint64_t>(8 * s.scene.bytes(), std::uint64_t(256) << 20);
-  ooc::DeviceArena<Device> arena(device, arena_bytes);
+  // Our settings: first each setting's tree (an untimed build), its figures, traversal and
+  // render, against the baseline; then the timed builds, in rounds.
   const std::size_t first_row = rows.size();
-  for (const Setting& setting : settings) {
+  for (std::size_t si = 0; si < settings.size(); ++si) {
+    const Setting& setting = settings[si];
+    Baseline* base = si == 0 ? nullptr : &baseline;  // the default is the baseline
     Row row;
     row.scene = s.label;
     row.triangles = n;
@@ -557,6 +629,7 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     row.root_bits = setting.build.root_bits;
     row.leaf = setting.build.leaf_size;
     row.page = setting.build.page_elements;
+    row.sah_bins = setting.build.treelet_sah_bins;
     row.test = setting.test == ooc::TriangleTest::watertight ? "watertight" : "fast";
     ooc::HlbvhBuildStats stats;
     const ooc::Hlbvh h = ooc::build_hlbvh(arena, s.scene, setting.build, &stats);
@@ -575,19 +648,16 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
       vo.tight_boxes = true;
       row.valid = ooc::validate_tree(tree, [&](std::uint64_t i) { return view.triangle_bounds(ids[i]); }, vo).ok() ? 1 : 0;
     }
-    // The in-core device tracer: a slot for every treelet, all preloaded; room beside the
-    // slots for the top nodes and a batch of the rays (as bench_trace sizes it).
-    ooc::DeviceArena<Device> trace_arena(
-        device, ooc::HlbvhTracer<Device>::everything_bytes(h) + h.structure_bytes() / 8 + (std::uint64_t(96) << 20));
+    ooc::DeviceArena<Device> trace_arena(device, tracer_arena_bytes(h));
     ooc::TracerConfig tc;
     tc.triangle_test = setting.test;
     ooc::HlbvhTracer<Device> tracer(trace_arena, h, tc);
     std::vector<ooc::Hit> hits;
-    row.trace_mrays = 1e-6 * measure_trace(rays, hits, o.reps, [&](const ooc::Ray* r, ooc::Hit* hh, std::uint64_t k) {
-                        tracer.trace(r, hh, k);
-                      });
+    measure_trace(
+        rays, hits, o.reps, [&](const ooc::Ray* r, ooc::Hit* hh, std::uint64_t k) { tracer.trace(r, hh, k); }, base,
+        row);
     row.agree = agreement(hits, embree_hits);
-    measure_render(device, s, o, reference, tracer, row);
+    measure_render(device, s, o, reference, tracer, row, base);
     rows.push_back(row);
   }
   std::vector<std::vector<double>> build_times(settings.size());
@@ -603,16 +673,23 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     row.build_s_min = *std::min_element(build_times[i].begin(), build_times[i].end());
     row.build_mtris = double(n) / row.build_s * 1e-6;
     row.rate_x_medium = row.build_mtris / medium_rate;
-    std::printf("  %-16s build %8.4f s %7.2f Mtris/s  SAH %8.3f (%.3fx MEDIUM)  %5.1f B/tri  %6.3f Mrays/s  "
-                "%.4f s/frame  RMSE@%u %.4g%s\n",
-                row.name.c_str(), row.build_s, row.build_mtris, row.sah, row.sah_x_medium, row.bytes_per_tri,
-                row.trace_mrays, row.render_s, o.spp, row.rmse.back(), row.valid == 1 ? "" : "  INVALID");
+    std::vector<double> ratios;  // this setting's time over the default's, round by round
+    for (int r = 0; r < o.reps; ++r) ratios.push_back(build_times[i][r] / build_times[0][r]);
+    row.build_x_default = median(ratios);
+    std::printf("  %-16s build %7.4f s (%.2fx default) %6.2f Mtris/s  SAH %7.3f (%.3fx MEDIUM) %5.1f B/tri  "
+                "%6.3f Mrays/s (%.2fx)  %.4f s/frame (%.2fx)  RMSE@%u %.4g%s\n",
+                row.name.c_str(), row.build_s, row.build_x_default, row.build_mtris, row.sah, row.sah_x_medium,
+                row.bytes_per_tri, row.trace_mrays, row.trace_x_default, row.render_s, row.frame_x_default, o.spp,
+                row.rmse.back(), row.valid == 1 ? "" : "  INVALID");
   }
+  for (Row& r : rows)
+    if (r.embree) r.build_x_default = r.build_s / rows[first_row].build_s;  // not paired: other rounds
   for (const Row& r : rows)
     if (r.embree)
-      std::printf("  %-16s commit %7.4f s %7.2f Mtris/s  SAH %8.3f (leaf<=%u)  %6.3f Mrays/s  %.4f s/frame  RMSE@%u %.4g\n",
-                  r.name.c_str(), r.build_s, r.build_mtris, r.sah, r.leaf, r.trace_mrays, r.render_s, o.spp,
-                  r.rmse.back());
+      std::printf("  %-16s commit %7.4f s %6.2f Mtris/s  SAH %7.3f (leaf<=%u)  %6.3f Mrays/s (%.2fx default)  "
+                  "%.4f s/frame (%.2fx)  RMSE@%u %.4g\n",
+                  r.name.c_str(), r.build_s, r.build_mtris, r.sah, r.leaf, r.trace_mrays, r.trace_x_default, r.render_s,
+                  r.frame_x_default, o.spp, r.rmse.back());
   std::printf("  (scene done in %.1f s)\n", seconds_since(scene_start));
   return rows;
 }
@@ -629,8 +706,8 @@ std::string fmt(const char* f, double v) {
 void write_csv(const std::string& path, const std::vector<Row>& rows, const Options& o) {
   std::ofstream out(path);
   out << "scene,triangles,group,setting,morton_bits,root_bits,root_bits_used,leaf,page,threshold,sah_bins,test,"
-         "treelets,build_s,build_s_min,build_mtris,rate_x_medium,sah,sah_x_medium,bytes_per_tri,valid,trace_mrays,agree_embree,"
-         "render_s_per_frame,nonfinite_pixels";
+         "treelets,build_s,build_s_min,build_x_default,build_mtris,rate_x_medium,sah,sah_x_medium,bytes_per_tri,valid,"
+         "trace_mrays,trace_x_default,agree_embree,render_s_per_frame,frame_x_default,nonfinite_pixels";
   for (std::uint32_t k = 1; k <= o.spp; k *= 2) out << ",rmse_" << k << "spp";
   for (std::uint32_t k = 1; k <= o.spp; k *= 2) out << ",render_s_" << k << "spp";
   out << "\n";
@@ -641,14 +718,15 @@ void write_csv(const std::string& path, const std::vector<Row>& rows, const Opti
     else
       out << r.morton_bits << ',' << r.root_bits << ',' << r.root_bits_used << ',' << r.leaf << ',' << r.page << ','
           << r.threshold << ',' << r.sah_bins << ',' << r.test << ',' << r.treelets << ',';
-    out << fmt("%.6g", r.build_s) << ',' << fmt("%.6g", r.build_s_min) << ',' << fmt("%.6g", r.build_mtris) << ',' << fmt("%.4g", r.rate_x_medium) << ','
+    out << fmt("%.6g", r.build_s) << ',' << fmt("%.6g", r.build_s_min) << ',' << fmt("%.4g", r.build_x_default) << ','
+        << fmt("%.6g", r.build_mtris) << ',' << fmt("%.4g", r.rate_x_medium) << ','
         << fmt("%.6g", r.sah) << ',' << fmt("%.4g", r.sah_x_medium) << ',';
     if (r.embree)
       out << ",,";
     else
       out << fmt("%.4g", r.bytes_per_tri) << ',' << r.valid << ',';
-    out << fmt("%.5g", r.trace_mrays) << ',' << fmt("%.6f", r.agree) << ',' << fmt("%.5g", r.render_s) << ','
-        << r.nonfinite;
+    out << fmt("%.5g", r.trace_mrays) << ',' << fmt("%.4g", r.trace_x_default) << ',' << fmt("%.6f", r.agree) << ','
+        << fmt("%.5g", r.render_s) << ',' << fmt("%.4g", r.frame_x_default) << ',' << r.nonfinite;
     for (double e : r.rmse) out << ',' << fmt("%.5g", e);
     for (double t : r.render_time) out << ',' << fmt("%.5g", t);
     out << "\n";
@@ -689,17 +767,20 @@ void write_markdown(const std::string& path, const std::vector<Row>& rows, const
   }
   for (const std::string& scene : scenes) {
     out << "\n### " << scene << "\n\n";
-    out << "| setting | build s | Mtris/s | x MEDIUM rate | SAH | x MEDIUM SAH | B/tri | Mrays/s | agree | s/frame | RMSE 1 spp | RMSE "
+    out << "| setting | build s | build x default | Mtris/s | rate x MEDIUM | SAH | SAH x MEDIUM | B/tri | Mrays/s | "
+           "Mrays/s x default | agree | s/frame | frame x default | RMSE 1 spp | RMSE "
         << o.spp << " spp |\n";
-    out << "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
+    out << "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
     const Row* best = nullptr;
     for (const Row& r : rows) {
       if (r.scene != scene) continue;
       out << "| " << r.name << (r.valid == 0 ? " (INVALID)" : "") << " | " << fmt("%.4f", r.build_s) << " | "
-          << fmt("%.2f", r.build_mtris) << " | " << fmt("%.2f", r.rate_x_medium) << " | " << fmt("%.2f", r.sah) << " | "
-          << fmt("%.3f", r.sah_x_medium) << " | " << (r.embree ? std::string("") : fmt("%.1f", r.bytes_per_tri))
-          << " | " << fmt("%.2f", r.trace_mrays) << " | " << fmt("%.4f", r.agree) << " | " << fmt("%.4f", r.render_s)
-          << " | " << fmt("%.4f", r.rmse.front()) << " | " << fmt("%.4f", r.rmse.back()) << " |\n";
+          << fmt("%.2f", r.build_x_default) << " | " << fmt("%.2f", r.build_mtris) << " | "
+          << fmt("%.2f", r.rate_x_medium) << " | " << fmt("%.2f", r.sah) << " | " << fmt("%.3f", r.sah_x_medium)
+          << " | " << (r.embree ? std::string("") : fmt("%.1f", r.bytes_per_tri)) << " | "
+          << fmt("%.2f", r.trace_mrays) << " | " << fmt("%.2f", r.trace_x_default) << " | " << fmt("%.4f", r.agree)
+          << " | " << fmt("%.4f", r.render_s) << " | " << fmt("%.2f", r.frame_x_default) << " | "
+          << fmt("%.4f", r.rmse.front()) << " | " << fmt("%.4f", r.rmse.back()) << " |\n";
       if (!r.embree && r.rate_x_medium > 1.0 && (best == nullptr || r.sah_x_medium < best->sah_x_medium)) best = &r;
     }
     out << "\n";
