@@ -27,8 +27,8 @@
 // at the same quality (tests/embree_trees.hpp), costed by the same formula, at leaf 1 and
 // at most 4 triangles a leaf. Every setting's SAH is also given relative to Embree
 // MEDIUM's at the setting's own leaf size (`sah_x_medium`), and its build rate relative to
-// MEDIUM's commit (`rate_x_medium`): the target is a setting with sah_x_medium <=
-// 1.05 and rate_x_medium > 1.
+// MEDIUM's commit (`rate_x_medium`, from ratios of runs next to each other: see Baseline):
+// the target is a setting with sah_x_medium <= 1.05 and rate_x_medium > 1.
 //
 // Everything runs on --threads threads (default 2: the project's machine). A plain
 // program, not Google Benchmark: it writes tables and plots.
@@ -570,16 +570,27 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
   // Build times are taken in rounds over every builder (round r times each once), here
   // and for our settings below: on a shared machine the load drifts, and interleaving
   // spreads it over all of them alike instead of favouring whoever ran in a quiet minute.
+  // Each round of Embree's commits also builds the baseline once, so that Embree's times
+  // are known in units of the default build from the same seconds (`build_x_default`),
+  // and every setting's rate over Embree MEDIUM's is the product of two such paired ratios.
   const RTCBuildQuality qualities[3] = {RTC_BUILD_QUALITY_LOW, RTC_BUILD_QUALITY_MEDIUM, RTC_BUILD_QUALITY_HIGH};
-  std::vector<double> commit_times[3];
-  for (int r = 0; r < o.reps + 1; ++r)  // round 0 warms Embree's allocator, untimed
+  std::vector<double> commit_times[3], commit_x_default[3];
+  for (int r = 0; r < o.reps + 1; ++r) {  // round 0 warms Embree's allocator, untimed
+    const auto base_start = clock_type::now();
+    { const ooc::Hlbvh h = ooc::build_hlbvh(arena, s.scene, settings.front().build); }
+    const double base_seconds = seconds_since(base_start);
     for (int qi = 0; qi < 3; ++qi) {
       ooc_test::EmbreeScene scene(embree_device.get(), s.scene.view(), qualities[qi]);
       const auto start = clock_type::now();
       scene.commit();
-      if (r > 0) commit_times[qi].push_back(seconds_since(start));
+      const double t = seconds_since(start);
+      if (r > 0) {
+        commit_times[qi].push_back(t);
+        commit_x_default[qi].push_back(t / base_seconds);
+      }
     }
-  double medium_rate = 0.0;
+  }
+  const double medium_x_default = median(commit_x_default[1]);
   for (int qi = 0; qi < 3; ++qi) {
     const RTCBuildQuality q = qualities[qi];
     Row row;
@@ -592,7 +603,7 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     row.build_s = median(commit_times[qi]);
     row.build_s_min = *std::min_element(commit_times[qi].begin(), commit_times[qi].end());
     row.build_mtris = double(n) / row.build_s * 1e-6;
-    if (q == RTC_BUILD_QUALITY_MEDIUM) medium_rate = row.build_mtris;
+    row.build_x_default = median(commit_x_default[qi]);
     // Traversal and render through Embree's own tree of this quality.
     ooc_test::EmbreeTracer tracer(s.scene, o.threads, q);
     std::vector<ooc::Hit> hits;
@@ -611,7 +622,7 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
   }
   for (Row& r : rows) {
     r.sah_x_medium = r.sah / sah_of(RTC_BUILD_QUALITY_MEDIUM, r.leaf);
-    r.rate_x_medium = r.build_mtris / medium_rate;
+    r.rate_x_medium = medium_x_default / r.build_x_default;
   }
 
   // Our settings: first each setting's tree (an untimed build), its figures, traversal and
@@ -672,18 +683,16 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     row.build_s = median(build_times[i]);
     row.build_s_min = *std::min_element(build_times[i].begin(), build_times[i].end());
     row.build_mtris = double(n) / row.build_s * 1e-6;
-    row.rate_x_medium = row.build_mtris / medium_rate;
     std::vector<double> ratios;  // this setting's time over the default's, round by round
     for (int r = 0; r < o.reps; ++r) ratios.push_back(build_times[i][r] / build_times[0][r]);
     row.build_x_default = median(ratios);
+    row.rate_x_medium = medium_x_default / row.build_x_default;
     std::printf("  %-16s build %7.4f s (%.2fx default) %6.2f Mtris/s  SAH %7.3f (%.3fx MEDIUM) %5.1f B/tri  "
                 "%6.3f Mrays/s (%.2fx)  %.4f s/frame (%.2fx)  RMSE@%u %.4g%s\n",
                 row.name.c_str(), row.build_s, row.build_x_default, row.build_mtris, row.sah, row.sah_x_medium,
                 row.bytes_per_tri, row.trace_mrays, row.trace_x_default, row.render_s, row.frame_x_default, o.spp,
                 row.rmse.back(), row.valid == 1 ? "" : "  INVALID");
   }
-  for (Row& r : rows)
-    if (r.embree) r.build_x_default = r.build_s / rows[first_row].build_s;  // not paired: other rounds
   for (const Row& r : rows)
     if (r.embree)
       std::printf("  %-16s commit %7.4f s %6.2f Mtris/s  SAH %7.3f (leaf<=%u)  %6.3f Mrays/s (%.2fx default)  "
