@@ -256,6 +256,13 @@ std::vector<Setting> make_settings(bool quick) {
       quick ? std::vector<std::uint32_t>{16} : std::vector<std::uint32_t>{8, 16, 32};
   for (std::uint32_t b : bins)
     add("sah_bins", "sah_bins=" + std::to_string(b), [b](ooc::HlbvhBuildConfig& c) { c.treelet_sah_bins = b; });
+  // The step over more of the tree: treelets of up to 2^20 triangles (below 1M triangles
+  // the whole scene is one treelet, a full binned-SAH tree built by one block).
+  if (!quick)
+    add("sah_bins", "sah_bins=16,threshold=1M", [](ooc::HlbvhBuildConfig& c) {
+      c.treelet_sah_bins = 16;
+      c.large_root_threshold = 1u << 20;
+    });
   add("test", "test=fast", none, ooc::TriangleTest::fast);
   // Presets: what a user would set together.
   add(
