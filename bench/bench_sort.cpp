@@ -71,6 +71,7 @@ void BM_out_of_core_sort(benchmark::State& state) {
   state.counters["buckets"] = double(stats.buckets);
   state.counters["levels"] = double(stats.merge_levels);
   state.counters["rounds"] = double(stats.sampled_rounds);
+  state.counters["resident"] = stats.resident ? 1.0 : 0.0;
   state.counters["h2d_per_data"] = double(stats.traffic.to_device.bytes) / double(n * pair_bytes);
   state.counters["bytes_moved_per_pair"] = double(stats.traffic.bytes()) / double(n);
   state.SetLabel(divisor == 0 ? "arena=everything" : "arena=1/" + std::to_string(divisor));

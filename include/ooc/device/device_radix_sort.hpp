@@ -7,9 +7,11 @@
 /// Scalable Radix Sorting" (2011), not the one-sweep decoupled look-back (which
 /// needs blocks to wait on one another, a forward-progress guarantee the CPU back end
 /// does not give):
-///  1. `radix_sort.upsweep`: every tile counts its digits into a digit-major histogram
-///     `[256][tiles]`, so that an exclusive scan of it gives, for digit d and tile b, the
-///     first output slot of the items of digit d in tile b;
+///  1. `radix_sort.upsweep`: every thread of every tile counts the digits of its run; the
+///     tile's sums go into a digit-major histogram `[256][tiles]`, so that an exclusive
+///     scan of it gives, for digit d and tile b, the first output slot of the items of
+///     digit d in tile b, and the per-thread counts are kept for the downsweep, which
+///     then need not count again;
 ///  2. `scan.*`: the device exclusive scan of that histogram;
 ///  3. `radix_sort.downsweep`: every tile ranks its items in thread order (per-thread
 ///     digit counters in shared storage, scanned across threads per digit, then across
@@ -72,41 +74,47 @@ OOC_HD inline void radix_run(std::uint64_t base, std::uint32_t t, std::uint64_t 
   end = begin + Items < n ? begin + Items : n;
 }
 
-/// Pass 1: the digit histogram of every tile, digit-major: histogram[d * tiles + tile].
+/// Pass 1: the digit histogram of every tile, digit-major: histogram[d * tiles + tile],
+/// and every thread's digit counts (thread_counts[(tile * threads + t) * 256 + d]), which
+/// the downsweep reads back instead of reading and counting its keys once more.
 template <class Key, class Value>
 struct RadixUpsweepKernel {
   static constexpr std::uint32_t items_per_thread = radix_items_per_thread<Key, Value>;
   static constexpr std::uint64_t tile_items = radix_tile_items<Key, Value>;
   static constexpr std::uint32_t block_threads = radix_block_threads;
+  static constexpr std::uint32_t digits_per_thread = radix_digits / radix_block_threads;
   struct Shared {
-    std::uint32_t counts[radix_digits];
+    std::uint16_t counts[radix_block_threads][radix_digits];  ///< Per thread and digit.
   };
   const Key* keys;
   std::uint64_t n;
   std::uint32_t shift;
   Key mask;
   std::uint32_t* histogram;
+  std::uint16_t* thread_counts;  ///< Out: counts[tile][thread][digit], for the downsweep.
 
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
     const std::uint64_t base = std::uint64_t(block.index()) * tile_items;
     const std::uint64_t tiles = block.grid_blocks();
     block.phase([&](std::uint32_t t) {
-      for (std::uint32_t d = t; d < radix_digits; d += radix_block_threads) shared.counts[d] = 0;
-    });
-    // Counting commutes, so the shared atomics leave the same counts in any order.
-    block.phase([&](std::uint32_t t) {
-      const Key* const in = keys;  // in locals: the compiler cannot prove the counts do not alias the fields
+      const Key* const in = keys;  // in locals: the compiler cannot prove the stores leave the fields alone
       const std::uint32_t s = shift;
       const Key m = mask;
+      std::uint16_t* mine = shared.counts[t];
+      for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = 0;
       std::uint64_t begin, end;
       radix_run<items_per_thread>(base, t, n, begin, end);
-      for (std::uint64_t i = begin; i < end; ++i)
-        block.block_atomic_add(&shared.counts[std::uint32_t((in[i] >> s) & m)], 1u);
+      for (std::uint64_t i = begin; i < end; ++i) ++mine[std::uint32_t((in[i] >> s) & m)];
+      std::uint16_t* out = thread_counts + (std::uint64_t(block.index()) * radix_block_threads + t) * radix_digits;
+      for (std::uint32_t d = 0; d < radix_digits; ++d) out[d] = mine[d];
     });
     block.phase([&](std::uint32_t t) {
-      for (std::uint32_t d = t; d < radix_digits; d += radix_block_threads)
-        histogram[std::uint64_t(d) * tiles + block.index()] = shared.counts[d];
+      for (std::uint32_t d = t * digits_per_thread; d < (t + 1) * digits_per_thread; ++d) {
+        std::uint32_t sum = 0;
+        for (std::uint32_t u = 0; u < radix_block_threads; ++u) sum += shared.counts[u][d];
+        histogram[std::uint64_t(d) * tiles + block.index()] = sum;
+      }
     });
   }
 };
@@ -160,24 +168,21 @@ struct RadixDownsweepKernel {
   std::uint32_t shift;
   Key mask;
   const std::uint32_t* scanned;  ///< The exclusive scan of the upsweep's histogram.
+  const std::uint16_t* thread_counts;  ///< The upsweep's per-thread digit counts.
 
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
     const std::uint64_t base = std::uint64_t(block.index()) * tile_items;
     const std::uint64_t tiles = block.grid_blocks();
     const std::uint32_t tile_count = std::uint32_t(n - base < tile_items ? n - base : tile_items);
-    // Step 1: each thread counts the digits of its own run. (The phases copy the fields
+    // Step 1: each thread's digit counts of its own run, as the upsweep counted them (a
+    // 512-byte row instead of a pass over 1024 keys). (The phases below copy the fields
     // they stream over to locals: the compiler cannot prove that the stores to shared or
     // output memory leave the kernel object alone, and reloaded them after every store.)
     block.phase([&](std::uint32_t t) {
-      const Key* const in = keys_in;
-      const std::uint32_t s = shift;
-      const Key m = mask;
+      const std::uint16_t* in = thread_counts + (std::uint64_t(block.index()) * radix_block_threads + t) * radix_digits;
       std::uint16_t* mine = shared.rank[t];
-      for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = 0;
-      std::uint64_t begin, end;
-      radix_run<items_per_thread>(base, t, n, begin, end);
-      for (std::uint64_t i = begin; i < end; ++i) ++mine[std::uint32_t((in[i] >> s) & m)];
+      for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = in[d];
     });
     // Step 2: per digit, an exclusive scan of the counts across threads (in thread order)
     // gives each thread's first rank among the tile's items of that digit. Thread t owns
@@ -283,6 +288,7 @@ template <class Key, class Value>
 constexpr std::size_t device_radix_sort_temp_bytes(std::uint64_t n) {
   const std::uint64_t histogram = std::uint64_t(detail::radix_digits) * detail::radix_tiles<Key, Value>(n);
   std::size_t bytes = temp_alignment_slack + temp_array_bytes<Key>(n) + temp_array_bytes<std::uint32_t>(histogram) +
+                      temp_array_bytes<std::uint16_t>(histogram * detail::radix_block_threads) +
                       temp_array_bytes<std::uint32_t>(1) + detail::tile_scan_levels_bytes<std::uint32_t>(histogram);
   if constexpr (!std::is_void_v<Value>) bytes += temp_array_bytes<Value>(n);
   return bytes;
@@ -321,6 +327,7 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   Value* values_alt = typed_values ? carver.template take<Value>(n) : nullptr;
   if (!with_values) values_alt = nullptr;
   std::uint32_t* histogram = carver.template take<std::uint32_t>(histogram_items);
+  std::uint16_t* thread_counts = carver.template take<std::uint16_t>(histogram_items * radix_block_threads);
   std::uint32_t* trivial = carver.template take<std::uint32_t>(1);
   void* scan_temp = carver.rest();
 
@@ -332,7 +339,7 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
     const int bits = end_bit - shift < int(radix_bits) ? end_bit - shift : int(radix_bits);
     const Key mask = Key((Key(1) << bits) - 1);
     device.launch("radix_sort.upsweep", tiles,
-                  RadixUpsweepKernel<Key, Value>{keys_src, n, std::uint32_t(shift), mask, histogram});
+                  RadixUpsweepKernel<Key, Value>{keys_src, n, std::uint32_t(shift), mask, histogram, thread_counts});
     tile_scan(device, histogram_items, LoadArray<std::uint32_t>{histogram}, StoreExclusive<std::uint32_t>{histogram},
               Plus{}, std::uint32_t(0), scan_temp, static_cast<std::uint32_t*>(nullptr),
               ScanLabels{"radix_sort.scan.reduce", "radix_sort.scan.downsweep", "radix_sort.scan.single"});
@@ -342,7 +349,7 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
     if (skip != 0) continue;
     device.launch("radix_sort.downsweep", tiles,
                   RadixDownsweepKernel<Key, Value>{keys_src, values_src, keys_dst, values_dst, n, std::uint32_t(shift),
-                                                   mask, histogram});
+                                                   mask, histogram, thread_counts});
     Key* k = keys_src;
     keys_src = keys_dst;
     keys_dst = k;
