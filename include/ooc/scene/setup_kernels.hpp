@@ -88,6 +88,11 @@ struct SetupGeometry {
 /// block and slot.
 struct SceneBoundsKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
+  /// Triangles a thread (strided by the block size), so that the block's reduction —
+  /// 255 steps of 12 minima — is paid once a 4K triangles, not once a 256.
+  static constexpr std::uint32_t items = 16;
+  /// Triangles a block.
+  static constexpr std::uint32_t block_items = block_threads * items;
   /// Per-slot partial minima of the block's threads, as order keys (integers, so the
   /// reduction has one total order, signed zeros included).
   struct Shared {
@@ -101,20 +106,27 @@ struct SceneBoundsKernel {
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
     block.phase([&](std::uint32_t t) {
-      const std::uint64_t i = block.global_thread(t);
-      if (i >= n) {
-        for (std::uint32_t s = 0; s < bounds_slot_count; ++s) shared.key[s][t] = 0xFFFFFFFFu;
-        return;
+      std::uint32_t key[bounds_slot_count];
+      for (std::uint32_t s = 0; s < bounds_slot_count; ++s) key[s] = 0xFFFFFFFFu;
+      const std::uint64_t first = block.index() * std::uint64_t(block_items) + t;
+      for (std::uint32_t item = 0; item < items; ++item) {
+        const std::uint64_t i = first + std::uint64_t(item) * block_threads;
+        if (i >= n) break;
+        Aabb box = Aabb::empty();
+        for (std::uint32_t c = 0; c < 3; ++c) box.grow(geometry.corner(i, c));
+        const Vec3f centroid = triangle_centroid(box);
+        auto take = [&](std::uint32_t slot, float v) {
+          const std::uint32_t k = float_order_key(v);
+          key[slot] = k < key[slot] ? k : key[slot];
+        };
+        for (int a = 0; a < 3; ++a) {
+          take(bounds_lo + a, box.lo[a]);
+          take(bounds_neg_hi + a, -box.hi[a]);
+          take(centroid_lo + a, centroid[a]);
+          take(centroid_neg_hi + a, -centroid[a]);
+        }
       }
-      Aabb box = Aabb::empty();
-      for (std::uint32_t c = 0; c < 3; ++c) box.grow(geometry.corner(i, c));
-      const Vec3f centroid = triangle_centroid(box);
-      for (int a = 0; a < 3; ++a) {
-        shared.key[bounds_lo + a][t] = float_order_key(box.lo[a]);
-        shared.key[bounds_neg_hi + a][t] = float_order_key(-box.hi[a]);
-        shared.key[centroid_lo + a][t] = float_order_key(centroid[a]);
-        shared.key[centroid_neg_hi + a][t] = float_order_key(-centroid[a]);
-      }
+      for (std::uint32_t s = 0; s < bounds_slot_count; ++s) shared.key[s][t] = key[s];
     });
     for (std::uint32_t half = block_threads / 2; half > 0; half /= 2) {
       block.phase([&](std::uint32_t t) {
@@ -411,13 +423,13 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   for (std::uint32_t& k : host_keys) k = 0xFFFFFFFFu;
   arena.upload(keys, host_keys, "setup.bounds_keys");
   if (resident) {
-    device.launch("setup.bounds", blocks_for(n, SceneBoundsKernel::block_threads),
+    device.launch("setup.bounds", blocks_for(n, SceneBoundsKernel::block_items),
                   SceneBoundsKernel{geometry, n, keys.data});
   } else {
     for (std::uint64_t b = 0; b < bucket_count; ++b) {
       const std::uint64_t count = std::min(bucket, n - b * bucket);
       geometry = load_bucket(b, true);
-      device.launch("setup.bounds", blocks_for(count, SceneBoundsKernel::block_threads),
+      device.launch("setup.bounds", blocks_for(count, SceneBoundsKernel::block_items),
                     SceneBoundsKernel{geometry, count, keys.data});
     }
   }
