@@ -156,7 +156,8 @@ bool finite_box(const ooc::Aabb& b) {
 }
 
 /// The out-of-core build of `scene` through a small arena: checked against the reference
-/// layout, the validator (tight boxes) and for non-finite boxes; returned for tracing.
+/// layout, the validator (tight boxes) and for non-finite boxes, with the paper's radix
+/// treelets (returned for tracing) and with the SAH step.
 ooc::Hlbvh checked_build(const ooc::Scene& scene, std::uint32_t leaf = 1) {
   const Oracle o = oracle(scene, leaf, page_elements);
   Device device = ooc_test::make_device();
@@ -178,6 +179,22 @@ ooc::Hlbvh checked_build(const ooc::Scene& scene, std::uint32_t leaf = 1) {
   CHECK_MESSAGE(report.ok(), report.summary());
   std::uint64_t nonfinite = 0;
   for (const ooc::BvhNode& node : tree.nodes) nonfinite += finite_box(node.box) ? 0 : 1;
+  CHECK(nonfinite == 0);
+
+  // The same with stage 3b's SAH step: its reference, the validator over the permuted
+  // triangles, finite boxes (its areas are in double: no overflow at 1e30).
+  const std::vector<std::uint32_t> ids(o.input.triangles.begin(), o.input.triangles.end());
+  const ooc::SahTreeletTree sah = ooc::rebuild_treelets_sah(o.tree, scene.view(), ids.data(), page_elements, 16);
+  config.treelet_sah_bins = 16;
+  const ooc::Hlbvh hs = ooc::build_hlbvh(arena, scene, config);
+  CHECK(layout_difference(hs, ooc::layout_hlbvh(sah.tree, scene.view(), sah.triangle_ids.data(), page_elements)) == "");
+  const ooc::BvhTree sah_tree = ooc::hlbvh_canonical_tree(hs);
+  const ooc::TriangleView view = scene.view();
+  const ooc::BvhValidation sah_report = ooc::validate_tree(
+      sah_tree, [&](std::uint64_t i) { return view.triangle_bounds(hs.triangle_ids[i]); }, options);
+  CHECK_MESSAGE(sah_report.ok(), sah_report.summary());
+  nonfinite = 0;
+  for (const ooc::BvhNode& node : sah_tree.nodes) nonfinite += finite_box(node.box) ? 0 : 1;
   CHECK(nonfinite == 0);
   return h;
 }
