@@ -17,6 +17,8 @@
 ///    last position the rank can take (the end of its sub-array), so a round uploads its
 ///    ranges up to that bound, finds the exact rank in-core, merges up to it and keeps the
 ///    rest (under b keys a run) in the arena for the next round.
+/// An arena that holds the pairs twice beside one bucket sort keeps the runs resident
+/// between levels instead (same buckets and merges, one upload and one download a pair).
 /// Stable: equal keys keep their input order (buckets are sorted stably, merges put the
 /// left run first on ties), so the hierarchy built on the codes is deterministic.
 #pragma once
