@@ -882,6 +882,12 @@ std::string write_plots(const std::string& dir, const std::vector<Row>& rows, co
   {
     const std::vector<std::string> shown = {"default", "preview", "final", "test=fast", "leaf=4", "leaf=16",
                                             "morton=10", "sah_bins=16", "embree HIGH"};
+    // Render time at k samples: k frames of the default's median frame times the row's
+    // paired frame-time ratio to the default, so that every curve is placed by the ratios
+    // measured seconds apart rather than by its own minutes of a shared machine's load.
+    double default_frame = 0.0;
+    for (const Row& r : rows)
+      if (r.scene == main_scene && r.name == "default") default_frame = r.render_s;
     std::ofstream d(dir + "/rmse_main.dat");
     std::vector<std::string> titles;
     for (const std::string& name : shown)
@@ -889,7 +895,7 @@ std::string write_plots(const std::string& dir, const std::vector<Row>& rows, co
         if (r.scene == main_scene && r.name == name && (!r.embree || r.leaf == 1)) {
           d << "# " << name << "\n# spp render_s rmse\n";
           for (std::size_t k = 0; k < r.rmse.size(); ++k)
-            d << (1u << k) << ' ' << r.render_time[k] << ' ' << r.rmse[k] << "\n";
+            d << (1u << k) << ' ' << double(1u << k) * default_frame * r.frame_x_default << ' ' << r.rmse[k] << "\n";
           d << "\n\n";
           titles.push_back(name);
         }
@@ -909,7 +915,7 @@ std::string write_plots(const std::string& dir, const std::vector<Row>& rows, co
         << o.height << ", reference " << o.ref_spp
         << " spp through Embree\"\n"
            "set xlabel \""
-        << (which == 0 ? "render seconds (spp x the median frame time; build not included)" : "samples per pixel")
+        << (which == 0 ? "render seconds: spp x the default's median frame x the row's paired frame-time ratio (build not included)" : "samples per pixel")
         << "\"\nset ylabel \"RMSE of the linear image\"\n"
            "set logscale xy\nset grid\nset key outside right\n"
         << (which == 1 ? "set xrange [1:" + std::to_string(o.spp) + "]\n" : std::string())
