@@ -58,10 +58,79 @@ OOC_HD inline std::uint64_t treelet_split(const std::uint64_t* codes, std::uint6
 /// the end of the last one.
 inline constexpr std::uint32_t treelet_level_words = treelet_max_levels + 2;
 
+/// The BFS emission both treelet kernels share (this one and SahTreeletsKernel): node 0
+/// is the root's range [0, count); level by level, the level's nodes are the input queue
+/// and the run after them the output queue. Each of the block's `Threads` threads takes
+/// `Items` consecutive nodes of a level and asks `split(range, depth)` for each — the left
+/// child's count, or 0 for a leaf (a thread owns its nodes' triangles while it splits
+/// them); a block scan of the inner nodes gives each thread its output rank, and each
+/// inner node's two children are written at `next + 2 * rank`. Writes the ranges `rg`, the
+/// links `ln` (hlbvh.hpp), the level table `table` (`treelet_level_words`: the level count,
+/// each level's first node, the end of the last) and `*nodes`.
+template <std::uint32_t Threads, std::uint32_t Items, class Block, class Split>
+OOC_HD void emit_treelet_levels(Block& block, BlockScanStorage<std::uint32_t, Threads>& scan, std::uint32_t count,
+                                NodeLink* rg, NodeLink* ln, std::uint32_t* table, std::uint32_t* nodes,
+                                const Split& split) {
+  block.phase([&](std::uint32_t t) {
+    if (t == 0) rg[0] = NodeLink{0, count};
+  });
+  // [begin, end) is the input queue, [end, next) the output queue; block-uniform values
+  // (every thread computes the same).
+  std::uint32_t levels = 0, begin = 0, end = 1, next = 1;
+  constexpr std::uint32_t span = Threads * Items;
+  while (begin < end) {
+    OOC_ASSERT(levels < treelet_max_levels);
+    const std::uint32_t level = levels++;
+    block.phase([&](std::uint32_t t) {
+      if (t == 0) table[1 + level] = begin;
+    });
+    for (std::uint32_t chunk = begin; chunk < end; chunk += span) {
+      // An inner node keeps its left count in its link until its children have slots.
+      block.phase([&](std::uint32_t t) {
+        std::uint32_t inner = 0;
+        for (std::uint32_t k = 0; k < Items; ++k) {
+          const std::uint32_t i = chunk + t * Items + k;
+          if (i >= end) break;
+          const NodeLink node = rg[i];
+          const std::uint32_t left = node.count < 2 ? 0u : split(node, level);
+          ln[i] = left == 0 ? node : NodeLink{left, 0};
+          inner += left == 0 ? 0u : 1u;
+        }
+        scan.items[t] = inner;
+      });
+      const std::uint32_t inner = block_exclusive_scan(block, scan, Plus{}, 0u);
+      block.phase([&](std::uint32_t t) {
+        std::uint32_t at = next + 2 * scan.items[t];
+        for (std::uint32_t k = 0; k < Items; ++k) {
+          const std::uint32_t i = chunk + t * Items + k;
+          if (i >= end) return;
+          if (!ln[i].is_inner()) continue;
+          const NodeLink node = rg[i];
+          const std::uint32_t left = ln[i].index;
+          rg[at] = NodeLink{node.index, left};
+          rg[at + 1] = NodeLink{node.index + left, node.count - left};
+          ln[i] = NodeLink{at, 0};
+          at += 2;
+        }
+      });
+      next += 2 * inner;
+    }
+    begin = end;
+    end = next;
+  }
+  block.phase([&](std::uint32_t t) {
+    if (t == 0) {
+      table[0] = levels;
+      table[1 + levels] = end;
+      *nodes = end;
+    }
+  });
+}
+
 /// Kernel: block r emits the treelet of root r of the round in BFS order into its room —
 /// per node its triangle range while emitting and its link (hlbvh.hpp) — and records the
-/// treelet's node count and level table. Each thread takes `items` consecutive nodes of a
-/// level, so one block scan serves block_threads * items nodes.
+/// treelet's node count and level table (`emit_treelet_levels`), each split by the radix
+/// rule over the root's codes.
 struct EmitTreeletsKernel {
   static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
   static constexpr std::uint32_t items = 4;            ///< Nodes a thread per scan.
@@ -84,62 +153,14 @@ struct EmitTreeletsKernel {
     const std::uint32_t count = std::uint32_t(first_slot[r + 1] - slot0);
     const std::uint64_t room = 2 * slot0 - r;  // 2c - 1 nodes a root before this one
     const std::uint64_t* root_codes = codes + slot0;
-    NodeLink* rg = ranges + room;
-    NodeLink* ln = links + room;
-    std::uint32_t* table = level_table + r * treelet_level_words;
-
-    block.phase([&](std::uint32_t t) {
-      if (t == 0) rg[0] = NodeLink{0, count};
-    });
-    // Level [begin, end) is the input queue, [end, next) the output queue; block-uniform
-    // values (every thread computes the same).
-    std::uint32_t levels = 0, begin = 0, end = 1, next = 1;
-    constexpr std::uint32_t span = block_threads * items;
-    while (begin < end) {
-      OOC_ASSERT(levels < treelet_max_levels);
-      const std::uint32_t level = levels++;
-      block.phase([&](std::uint32_t t) {
-        if (t == 0) table[1 + level] = begin;
-      });
-      for (std::uint32_t chunk = begin; chunk < end; chunk += span) {
-        block.phase([&](std::uint32_t t) {
-          std::uint32_t inner = 0;
-          for (std::uint32_t k = 0; k < items; ++k) {
-            const std::uint32_t i = chunk + t * items + k;
-            inner += i < end && rg[i].count > leaf_size ? 1u : 0u;
-          }
-          shared.scan.items[t] = inner;
+    const std::uint32_t most = leaf_size;
+    emit_treelet_levels<block_threads, items>(
+        block, shared.scan, count, ranges + room, links + room, level_table + r * treelet_level_words,
+        node_count + r, [&](NodeLink node, std::uint32_t) {
+          return node.count <= most
+                     ? 0u
+                     : std::uint32_t(detail::treelet_split(root_codes, node.index, node.count)) - node.index;
         });
-        const std::uint32_t inner = block_exclusive_scan(block, shared.scan, Plus{}, 0u);
-        block.phase([&](std::uint32_t t) {
-          std::uint32_t at = next + 2 * shared.scan.items[t];
-          for (std::uint32_t k = 0; k < items; ++k) {
-            const std::uint32_t i = chunk + t * items + k;
-            if (i >= end) return;
-            const NodeLink node = rg[i];
-            if (node.count <= leaf_size) {
-              ln[i] = node;  // a leaf: its triangles
-              continue;
-            }
-            const std::uint32_t s = std::uint32_t(detail::treelet_split(root_codes, node.index, node.count));
-            rg[at] = NodeLink{node.index, s - node.index};
-            rg[at + 1] = NodeLink{s, node.index + node.count - s};
-            ln[i] = NodeLink{at, 0};
-            at += 2;
-          }
-        });
-        next += 2 * inner;
-      }
-      begin = end;
-      end = next;
-    }
-    block.phase([&](std::uint32_t t) {
-      if (t == 0) {
-        table[0] = levels;
-        table[1 + levels] = end;
-        node_count[r] = end;
-      }
-    });
   }
 };
 

@@ -6,8 +6,8 @@
 /// root's triangles freely: the root's range of sorted positions stays where the Morton
 /// order put it (the top tree does not change), only the order inside it does.
 ///
-/// One block a root emits in BFS order with the task queues of EmitTreeletsKernel; a
-/// thread splits each node of the level it takes, serially: the node's box and centroid
+/// One block a root emits in BFS order with the task queues of EmitTreeletsKernel
+/// (`emit_treelet_levels`); a thread splits each node of the level it takes, serially: the node's box and centroid
 /// bounds, `bins` bins an axis over the centroids, a sweep for the least
 ///
 ///   cost = A(left) * n(left) + A(right) * n(right)          (A: half surface area)
@@ -259,9 +259,6 @@ struct SahTreeletsKernel {
     const std::uint64_t slot0 = first_slot[r];
     const std::uint32_t count = std::uint32_t(first_slot[r + 1] - slot0);
     const std::uint64_t room = 2 * slot0 - r;  // 2c - 1 nodes a root before this one
-    NodeLink* rg = ranges + room;
-    NodeLink* ln = links + room;
-    std::uint32_t* table = level_table + r * treelet_level_words;
     std::uint32_t* indices = local_indices + 3 * slot0;
     const Vec3f* vertices = local_vertices + vertex_base[r];
     Aabb* box_of = boxes + slot0;
@@ -275,62 +272,17 @@ struct SahTreeletsKernel {
         box_of[i] = b;
         pos[i] = i;
       }
-      if (t == 0) rg[0] = NodeLink{0, count};
     });
-    // As EmitTreeletsKernel: [begin, end) the level's input queue, [end, next) its output.
-    std::uint32_t levels = 0, begin = 0, end = 1, next = 1;
-    constexpr std::uint32_t span = block_threads * items;
-    while (begin < end) {
-      OOC_ASSERT(levels < treelet_max_levels);
-      const std::uint32_t level = levels++;
-      block.phase([&](std::uint32_t t) {
-        if (t == 0) table[1 + level] = begin;
-      });
-      for (std::uint32_t chunk = begin; chunk < end; chunk += span) {
-        // Split each node (its positions are its own: no other thread touches them); an
-        // inner node keeps its left count in its link until its children have slots.
-        block.phase([&](std::uint32_t t) {
-          std::uint32_t inner = 0;
-          for (std::uint32_t k = 0; k < items; ++k) {
-            const std::uint32_t i = chunk + t * items + k;
-            if (i >= end) break;
-            const NodeLink node = rg[i];
-            const std::uint32_t left =
-                node.count < 2 ? 0u : split_node(pos, tmp, box_of, node.index, node.count, level);
-            ln[i] = left == 0 ? node : NodeLink{left, 0};
-            inner += left == 0 ? 0u : 1u;
-          }
-          shared.scan.items[t] = inner;
+    // A thread owns its nodes' positions while it partitions them.
+    emit_treelet_levels<block_threads, items>(
+        block, shared.scan, count, ranges + room, links + room, level_table + r * treelet_level_words,
+        node_count + r, [&](NodeLink node, std::uint32_t depth) {
+          return split_node(pos, tmp, box_of, node.index, node.count, depth);
         });
-        const std::uint32_t inner = block_exclusive_scan(block, shared.scan, Plus{}, 0u);
-        block.phase([&](std::uint32_t t) {
-          std::uint32_t at = next + 2 * shared.scan.items[t];
-          for (std::uint32_t k = 0; k < items; ++k) {
-            const std::uint32_t i = chunk + t * items + k;
-            if (i >= end) return;
-            if (!ln[i].is_inner()) continue;
-            const NodeLink node = rg[i];
-            const std::uint32_t left = ln[i].index;
-            rg[at] = NodeLink{node.index, left};
-            rg[at + 1] = NodeLink{node.index + left, node.count - left};
-            ln[i] = NodeLink{at, 0};
-            at += 2;
-          }
-        });
-        next += 2 * inner;
-      }
-      begin = end;
-      end = next;
-    }
     // The local indices in the treelet's order.
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t p = t; p < count; p += block_threads)
         for (std::uint32_t c = 0; c < 3; ++c) tmp[3 * p + c] = indices[3 * pos[p] + c];
-      if (t == 0) {
-        table[0] = levels;
-        table[1 + levels] = end;
-        node_count[r] = end;
-      }
     });
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t w = t; w < 3 * count; w += block_threads) indices[w] = tmp[w];
