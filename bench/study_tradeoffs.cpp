@@ -873,9 +873,12 @@ std::string write_plots(const std::string& dir, const std::vector<Row>& rows, co
          "set arrow from 1, graph 0 to 1, graph 1 nohead dt 2 lc rgb \"black\"\n"
          "set arrow from graph 0, first 1.05 to graph 1, first 1.05 nohead dt 2 lc rgb \"black\"\n"
          "plot ";
+    // gnuplot's own colours repeat after 8: one of 12 a scene, and a point type beside it.
+    static const char* colours[12] = {"#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
+                                      "#e377c2", "#7f7f7f", "#bcbd22", "#17becf", "#000000", "#aec7e8"};
     for (std::size_t i = 0; i < scenes.size(); ++i)
       g << (i == 0 ? "" : ", \\\n     ") << "\"sah_all.dat\" index " << i << " using 2:3 with points pt " << (5 + int(i) % 8)
-        << " ps 1.3 title " << quoted(scenes[i]);
+        << " ps 1.3 lc rgb \"" << colours[i % 12] << "\" title " << quoted(scenes[i]);
     g << "\n";
   }
   // 3-4. Error against render time and against samples, main scene, a few settings.
