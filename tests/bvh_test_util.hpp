@@ -8,6 +8,7 @@
 #include <cstring>
 #include <string>
 #include <random>
+#include <stdexcept>
 #include <vector>
 
 #include <ooc/bvh.hpp>
@@ -137,6 +138,23 @@ inline std::string layout_difference(const ooc::Hlbvh& h, const ooc::Hlbvh& e) {
   for (std::size_t w = 0; w < h.segments.size(); ++w)
     if (h.segments[w] != e.segments[w]) return "segment word " + std::to_string(w);
   return "";
+}
+
+/// The least arena bytes, within `tolerance`, in (lo, hi] for which `builds(bytes)`
+/// returns without throwing std::runtime_error (every "arena too small" error is one);
+/// `hi` must build. By bisection.
+template <class Builds>
+std::uint64_t least_arena_bytes(Builds&& builds, std::uint64_t lo, std::uint64_t hi, std::uint64_t tolerance) {
+  while (hi - lo > tolerance) {
+    const std::uint64_t mid = lo + (hi - lo) / 2;
+    try {
+      builds(mid);
+      hi = mid;
+    } catch (const std::runtime_error&) {
+      lo = mid;
+    }
+  }
+  return hi;
 }
 
 }  // namespace ooc_test

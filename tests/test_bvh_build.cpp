@@ -181,15 +181,7 @@ TEST_CASE("hlbvh build: an arena below the minimum names the minimum, and the mi
     // Setup or sort may refuse first; their messages also carry the minimum.
     CHECK(std::string(e.what()).find("needs") != std::string::npos);
   }
-  while (hi - lo > (16 << 10)) {
-    const std::uint64_t mid = lo + (hi - lo) / 2;
-    try {
-      build(device, scene, mid, config);
-      hi = mid;
-    } catch (const std::runtime_error&) {
-      lo = mid;
-    }
-  }
+  hi = ooc_test::least_arena_bytes([&](std::uint64_t bytes) { build(device, scene, bytes, config); }, lo, hi, 16 << 10);
   CAPTURE(reported);
   CAPTURE(hi);
   CHECK(layout_difference(build(device, scene, hi, config), o.layout) == "");

@@ -198,23 +198,17 @@ TEST_CASE("SAH treelets: the arena minimum counts the step's bytes; bad bin coun
   std::uint64_t radix_least = 0, sah_least = 0;
   for (std::uint32_t bins : {0u, 16u}) {
     config.treelet_sah_bins = bins;
-    std::uint64_t lo = 1 << 20, hi = 16ull << 20;
-    while (hi - lo > (64 << 10)) {
-      const std::uint64_t mid = lo + (hi - lo) / 2;
-      try {
-        build(device, scene, mid, config);
-        hi = mid;
-      } catch (const ooc::BuildArenaTooSmall& e) {
-        CHECK(e.needed() > e.available());
-        lo = mid;
-      } catch (const std::runtime_error&) {
-        lo = mid;  // setup or the sort refused first
-      }
-    }
-    (bins == 0 ? radix_least : sah_least) = hi;
+    (bins == 0 ? radix_least : sah_least) = ooc_test::least_arena_bytes(
+        [&](std::uint64_t bytes) { build(device, scene, bytes, config); }, 1 << 20, 16ull << 20, 64 << 10);
   }
   CHECK(sah_least >= radix_least);
   config.treelet_sah_bins = 16;
+  try {  // below the least, the error names what it needs
+    build(device, scene, sah_least - (128 << 10), config);
+    FAIL("an arena below the least built");
+  } catch (const std::runtime_error& e) {
+    CHECK(std::string(e.what()).find("needs") != std::string::npos);
+  }
   const SahOracle o = sah_oracle(scene, 1, 4096, 16);
   CHECK(layout_difference(build(device, scene, sah_least, config), o.layout) == "");
   for (std::uint32_t bad : {1u, ooc::treelet_sah_max_bins + 1}) {
