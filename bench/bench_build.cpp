@@ -76,6 +76,19 @@ void set_counters(benchmark::State& state, std::uint64_t triangles, double sah) 
   state.counters["sah"] = sah;
 }
 
+// Builds `scene` once an iteration; the last build and its statistics.
+template <class Device>
+ooc::Hlbvh timed_builds(benchmark::State& state, ooc::DeviceArena<Device>& arena, const ooc::Scene& scene,
+                        const ooc::HlbvhBuildConfig& config, ooc::HlbvhBuildStats& stats) {
+  ooc::Hlbvh h;
+  for (auto _ : state) {
+    h = ooc::Hlbvh{};
+    h = ooc::build_hlbvh(arena, scene, config, &stats);
+    benchmark::DoNotOptimize(h.segments.data());
+  }
+  return h;
+}
+
 // The out-of-core build at arena = scene bytes / range(1); 0 = "everything": 8x the scene's
 // bytes, which holds the scene, the sort and stages 1-2 in one piece (stage 3, ~370 arena
 // bytes a triangle a round, still goes in a few rounds). A small arena gets pages (and so large roots) small enough that
@@ -96,12 +109,7 @@ void BM_ooc_build(benchmark::State& state) {
   Device device;
   ooc::DeviceArena<Device> arena(device, arena_bytes);
   ooc::HlbvhBuildStats stats;
-  ooc::Hlbvh h;
-  for (auto _ : state) {
-    h = ooc::Hlbvh{};
-    h = ooc::build_hlbvh(arena, scene, config, &stats);
-    benchmark::DoNotOptimize(h.segments.data());
-  }
+  const ooc::Hlbvh h = timed_builds(state, arena, scene, config, stats);
   const ooc::TrafficCounts traffic = stats.traffic();
   set_counters(state, n, ooc::sah_cost(ooc::hlbvh_canonical_tree(h)));
   state.counters["page"] = config.page_elements;
@@ -128,12 +136,7 @@ void BM_ooc_build_sah(benchmark::State& state) {
   // Stage 3 takes about 240 arena bytes a triangle of its largest root with the step.
   ooc::DeviceArena<Device> arena(device, std::max<std::uint64_t>(8 * scene.bytes(), 320 * n));
   ooc::HlbvhBuildStats stats;
-  ooc::Hlbvh h;
-  for (auto _ : state) {
-    h = ooc::Hlbvh{};
-    h = ooc::build_hlbvh(arena, scene, config, &stats);
-    benchmark::DoNotOptimize(h.segments.data());
-  }
+  const ooc::Hlbvh h = timed_builds(state, arena, scene, config, stats);
   const double sah = ooc::sah_cost(ooc::hlbvh_canonical_tree(h));
   set_counters(state, n, sah);
   state.counters["sah_vs_medium"] = sah / embree_sah(millions, RTC_BUILD_QUALITY_MEDIUM);
