@@ -130,6 +130,7 @@ int main(int argc, char** argv) {
   std::string size_text = "512x384", camera_text, output_path = "ooc_trace.png";
   std::uint32_t spp = 16, bounces = 5;
   std::uint64_t check_rays = 0;
+  std::string triangle_test_name = "watertight";
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
       ->capture_default_str();
   app.add_option("--arena", arena_text, "device arena capacity, e.g. 64MiB, 1.5GiB, 4096")->capture_default_str();
@@ -170,6 +171,10 @@ int main(int argc, char** argv) {
   app.add_option("--bounces", bounces, "most diffuse bounces a path (§7: 5)")->capture_default_str()->check(CLI::Range(0, 64));
   app.add_option("--camera", camera_text, "EYE,TARGET,UP,FOV: ten numbers (default: frames the scene)");
   app.add_option("-o,--output", output_path, "image file, .png (sRGB) or .pfm (linear)")->capture_default_str();
+  app.add_option("--triangle-test", triangle_test_name,
+                 "ray/triangle test: watertight (Woop et al. 2013) or fast (Möller–Trumbore, not watertight)")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"watertight", "fast"}));
   app.add_option("--check", check_rays, "trace this many random rays through Embree too and report the agreement");
   app.add_flag("--validate", validate, "validate the tree (default below 10M triangles)");
   app.add_flag("--no-validate", no_validate, "skip the validation");
@@ -328,6 +333,8 @@ int main(int argc, char** argv) {
         }
       }
       ooc::TracerConfig tracer_config;
+      tracer_config.triangle_test =
+          triangle_test_name == "fast" ? ooc::TriangleTest::fast : ooc::TriangleTest::watertight;
       const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(hlbvh);
       const std::uint64_t free = arena.free_bytes();
       // Every treelet a slot when that leaves a quarter of the arena for the rays; else
@@ -386,6 +393,7 @@ int main(int argc, char** argv) {
                      {"width", width},
                      {"height", height},
                      {"bounces", bounces},
+                     {"triangle_test", triangle_test_name},
                      {"seconds_per_frame", spf},
                      {"rays", rays},
                      {"mrays_per_second", seconds > 0 ? double(rays) / seconds * 1e-6 : 0.0},
