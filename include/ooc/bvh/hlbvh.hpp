@@ -9,11 +9,12 @@
 /// Order (docs/BUILD.md "Output layout"): the top nodes in plain BFS order from the root,
 /// the two children of a node adjacent; treelets numbered by their first primitive, so
 /// treelet k covers the sorted primitives after treelet k - 1; each treelet's nodes in
-/// BFS order, the root first, children adjacent; its triangles in sorted order (in the SAH step's order within the treelet, treelet_sah.hpp); its
-/// vertices in the order their first use in the sorted (node, vertex) keys gives, i.e. by
-/// ascending scene vertex id; its local indices 16-bit when its vertices allow. The layout is a function of the tree and the large-root
-/// threshold alone, so equal inputs give equal bytes, whatever arena, thread count or
-/// request order built them.
+/// BFS order, the root first, children adjacent; its triangles in sorted order (with the
+/// SAH step, in that step's order within the treelet: treelet_sah.hpp); its vertices in
+/// the order their first use in the sorted (node, vertex) keys gives, i.e. by ascending
+/// scene vertex id; its local indices 16-bit when its vertices allow. The layout is a
+/// function of the tree and the large-root threshold alone, so equal inputs give equal
+/// bytes, whatever arena, thread count or request order built them.
 #pragma once
 
 #include <cstdint>

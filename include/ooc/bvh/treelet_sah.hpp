@@ -7,8 +7,9 @@
 /// order put it (the top tree does not change), only the order inside it does.
 ///
 /// One block a root emits in BFS order with the task queues of EmitTreeletsKernel
-/// (`emit_treelet_levels`); a thread splits each node of the level it takes, serially: the node's box and centroid
-/// bounds, `bins` bins an axis over the centroids, a sweep for the least
+/// (`emit_treelet_levels`); a thread splits each node of the level it takes, serially:
+/// the node's box and centroid bounds, `bins` bins an axis over the centroids, a sweep
+/// for the least
 ///
 ///   cost = A(left) * n(left) + A(right) * n(right)          (A: half surface area)
 ///
@@ -86,12 +87,8 @@ struct Extent {
       hi[a] = e.hi[a] > hi[a] ? e.hi[a] : hi[a];
     }
   }
-  /// Half the surface area, as `sah::half_area` (0 when empty).
-  OOC_HD double half_area() const {
-    if (lo[0] > hi[0] || lo[1] > hi[1] || lo[2] > hi[2]) return 0.0;
-    const double dx = double(hi[0]) - lo[0], dy = double(hi[1]) - lo[1], dz = double(hi[2]) - lo[2];
-    return dx * dy + dy * dz + dz * dx;
-  }
+  /// Half the surface area, by `sah::half_area` (0 when empty).
+  OOC_HD double half_area() const { return sah::half_area(Aabb{{lo[0], lo[1], lo[2]}, {hi[0], hi[1], hi[2]}}); }
 };
 
 /// Twice the centroid of `box` along `axis` (lo + hi: no halving, no rounding to float).
