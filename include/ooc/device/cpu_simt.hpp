@@ -8,6 +8,7 @@
 
 #include <omp.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -222,15 +223,19 @@ class CpuSimtDevice {
       // No more workers than blocks, and no thread team at all for a one-worker launch:
       // small launches (a scan's top level, a check) then cost no wake-ups.
       const int workers = blocks < std::int64_t(worker_threads()) ? int(blocks) : worker_threads();
+      // Blocks go to workers in chunks as they free up: a chunk of one block for small
+      // grids, so that blocks of unequal work (one a large root) balance; about 64 chunks
+      // a worker for large ones, so that taking a chunk (an atomic) costs nothing beside
+      // the work (a chunk of one made a streaming kernel over 64K blocks 3x slower).
+      // Results cannot depend on it: blocks are independent.
+      const std::int64_t chunk = std::max<std::int64_t>(1, blocks / (std::int64_t(workers) * 64));
 #pragma omp parallel num_threads(workers) if (workers > 1)
       {
         // One shared-storage instance and one order buffer per worker, reused by its blocks.
         void* raw = ::operator new(sizeof(Shared) > 0 ? sizeof(Shared) : 1, std::align_val_t(64));
         Shared* shared = static_cast<Shared*>(raw);
         std::uint32_t order[block_threads];
-        // Blocks go to workers as they free up: blocks of unequal work (one a large root)
-        // balance, and results cannot depend on it (blocks are independent).
-#pragma omp for schedule(dynamic, 1)
+#pragma omp for schedule(dynamic, chunk)
         for (std::int64_t b = 0; b < blocks; ++b) {
           if (shuffle) std::memset(static_cast<void*>(shared), 0xA5, sizeof(Shared));
           CpuBlock<block_threads> block(std::uint32_t(b), std::uint32_t(blocks), shuffle ? order : nullptr, seed);
