@@ -38,6 +38,7 @@
 #include <ooc/trace/random.hpp>
 #include <ooc/trace/traverse.hpp>
 
+#include "bounce_rays.hpp"
 #include "embree_tracer.hpp"
 
 namespace {
@@ -54,32 +55,6 @@ struct BenchScene {
   std::unique_ptr<ooc_test::EmbreeTracer> embree;
   std::vector<ooc::Ray> rays[2];  // primary, bounce
 };
-
-/// Diffuse bounce rays from the primary hits: origin nudged off the surface along the
-/// face-forward normal, cosine-distributed directions from counter-based random numbers.
-std::vector<ooc::Ray> bounce_rays(const std::vector<ooc::Ray>& primary, const std::vector<ooc::Hit>& hits,
-                                  float offset) {
-  using namespace ooc::render_math;
-  std::vector<ooc::Ray> out;
-  for (std::size_t i = 0; i < primary.size(); ++i) {
-    const ooc::Hit& h = hits[i];
-    if (!h.hit()) continue;
-    const ooc::Ray& r = primary[i];
-    ooc::Vec3f n = normalize_or_zero(h.normal);
-    if (dot(n, r.direction) > 0) n = scale(n, -1.0f);
-    const ooc::Vec3f p = add(add(r.origin, scale(r.direction, h.t)), scale(n, offset));
-    // An orthonormal basis around n (Duff et al. 2017) and a cosine-weighted direction.
-    const float sign = std::copysign(1.0f, n.z);
-    const float a = -1.0f / (sign + n.z), b = n.x * n.y * a;
-    const ooc::Vec3f t1{1.0f + sign * n.x * n.x * a, sign * b, -sign * n.x}, t2{b, sign + n.y * n.y * a, -n.y};
-    const float u1 = ooc::random_uniform(i, 0, 1, 0, 7), u2 = ooc::random_uniform(i, 0, 1, 1, 7);
-    const float rr = std::sqrt(u1), phi = 6.2831853f * u2;
-    const float x = rr * std::cos(phi), y = rr * std::sin(phi), z = std::sqrt(std::fmax(0.0f, 1.0f - u1));
-    const ooc::Vec3f d = add(add(scale(t1, x), scale(t2, y)), scale(n, z));
-    out.push_back(ooc::Ray{p, 0.0f, d, __builtin_huge_valf()});
-  }
-  return out;
-}
 
 double embree_rate(const BenchScene& s, const std::vector<ooc::Ray>& rays) {
   std::vector<ooc::Hit> hits(rays.size());
@@ -130,7 +105,7 @@ const BenchScene& scene_of(std::int64_t which) {
   s.embree->trace(s.rays[0].data(), hits.data(), hits.size());
   const ooc::Aabb& b = s.scene.bounds();
   const float extent = std::fmax(std::fmax(b.hi.x - b.lo.x, b.hi.y - b.lo.y), b.hi.z - b.lo.z);
-  s.rays[1] = bounce_rays(s.rays[0], hits, 1e-4f * extent);
+  s.rays[1] = ooc_bench::bounce_rays(s.rays[0], hits, 1e-4f * extent);
   return s;
 }
 

@@ -66,6 +66,7 @@
 #include <ooc/trace/path_tracer.hpp>
 #include <ooc/trace/random.hpp>
 
+#include "bounce_rays.hpp"
 #include "embree_tracer.hpp"
 
 namespace {
@@ -360,26 +361,6 @@ std::vector<ooc::Ray> primary_rays(const ooc::Camera& camera, std::uint32_t w, s
   return rays;
 }
 
-/// Diffuse bounce rays from the primary hits, as bench_trace makes them: origin nudged off
-/// the surface along the face-forward normal, cosine-distributed directions from
-/// counter-based random numbers.
-std::vector<ooc::Ray> bounce_rays(const std::vector<ooc::Ray>& primary, const std::vector<ooc::Hit>& hits, float offset) {
-  using namespace ooc::render_math;
-  std::vector<ooc::Ray> out;
-  for (std::size_t i = 0; i < primary.size(); ++i) {
-    const ooc::Hit& h = hits[i];
-    if (!h.hit()) continue;
-    const ooc::Ray& r = primary[i];
-    ooc::Vec3f n = normalize_or_zero(h.normal);
-    if (dot(n, r.direction) > 0) n = scale(n, -1.0f);
-    const ooc::Vec3f p = add(add(r.origin, scale(r.direction, h.t)), scale(n, offset));
-    const ooc::Vec3f d = ooc::sample_cosine_hemisphere(n, ooc::random_uniform(i, 0, 1, 0, 7),
-                                                       ooc::random_uniform(i, 0, 1, 1, 7));
-    out.push_back(ooc::Ray{p, 0.0f, d, __builtin_huge_valf()});
-  }
-  return out;
-}
-
 /// Root mean square difference of two linear images over every channel.
 double rmse(const ooc::Image& a, const ooc::Image& b) {
   double sum = 0.0;
@@ -515,7 +496,7 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
     high->trace(primary.data(), hits.data(), primary.size());
     const ooc::Aabb& b = s.scene.bounds();
     const float extent = std::fmax(std::fmax(b.hi.x - b.lo.x, b.hi.y - b.lo.y), b.hi.z - b.lo.z);
-    rays = bounce_rays(primary, hits, 1e-4f * extent);
+    rays = ooc_bench::bounce_rays(primary, hits, 1e-4f * extent);
     embree_hits.resize(rays.size());
     high->trace(rays.data(), embree_hits.data(), rays.size());
     // The reference: Embree HIGH, another seed (independent samples), many of them.
