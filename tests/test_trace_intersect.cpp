@@ -26,17 +26,9 @@ Vec3f lerp3(const Vec3f& a, const Vec3f& b, const Vec3f& c, float u, float v) {
 
 // Exact-enough oracle: t, u, v of the ray's plane crossing, in double (Cramer's rule).
 bool double_hit(const ooc::Ray& r, const Vec3f& a, const Vec3f& b, const Vec3f& c, double& t, double& u, double& v) {
-  const double e1[3] = {double(b.x) - a.x, double(b.y) - a.y, double(b.z) - a.z};
-  const double e2[3] = {double(c.x) - a.x, double(c.y) - a.y, double(c.z) - a.z};
-  const double d[3] = {r.direction.x, r.direction.y, r.direction.z};
-  const double s[3] = {double(r.origin.x) - a.x, double(r.origin.y) - a.y, double(r.origin.z) - a.z};
-  const double p[3] = {d[1] * e2[2] - d[2] * e2[1], d[2] * e2[0] - d[0] * e2[2], d[0] * e2[1] - d[1] * e2[0]};
-  const double det = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
-  if (det == 0) return false;
-  u = (s[0] * p[0] + s[1] * p[1] + s[2] * p[2]) / det;
-  const double q[3] = {s[1] * e1[2] - s[2] * e1[1], s[2] * e1[0] - s[0] * e1[2], s[0] * e1[1] - s[1] * e1[0]};
-  v = (d[0] * q[0] + d[1] * q[1] + d[2] * q[2]) / det;
-  t = (e2[0] * q[0] + e2[1] * q[1] + e2[2] * q[2]) / det;
+  const ooc_test::PlaneCrossing x = ooc_test::plane_crossing(r, a, b, c);
+  if (x.det == 0) return false;
+  t = x.t, u = x.u, v = x.v;
   return u >= 0 && v >= 0 && u + v <= 1;
 }
 

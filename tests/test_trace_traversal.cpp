@@ -37,15 +37,7 @@ using ooc::Ray;
 using ooc_test::embree_hits;
 
 double exact_t(const ooc::TriangleView& view, std::uint32_t tri, const Ray& r) {
-  const ooc::Vec3f a = view.corner(tri, 0), b = view.corner(tri, 1), c = view.corner(tri, 2);
-  const double e1[3] = {double(b.x) - a.x, double(b.y) - a.y, double(b.z) - a.z};
-  const double e2[3] = {double(c.x) - a.x, double(c.y) - a.y, double(c.z) - a.z};
-  const double d[3] = {r.direction.x, r.direction.y, r.direction.z};
-  const double s[3] = {double(r.origin.x) - a.x, double(r.origin.y) - a.y, double(r.origin.z) - a.z};
-  const double p[3] = {d[1] * e2[2] - d[2] * e2[1], d[2] * e2[0] - d[0] * e2[2], d[0] * e2[1] - d[1] * e2[0]};
-  const double det = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
-  const double q[3] = {s[1] * e1[2] - s[2] * e1[1], s[2] * e1[0] - s[0] * e1[2], s[0] * e1[1] - s[1] * e1[0]};
-  return (e2[0] * q[0] + e2[1] * q[1] + e2[2] * q[2]) / det;
+  return ooc_test::plane_crossing(r, view.corner(tri, 0), view.corner(tri, 1), view.corner(tri, 2)).t;
 }
 
 /// True when a hit lies on an edge of its triangle (a weight within 1e-5 of zero).

@@ -155,6 +155,34 @@ inline ooc::Hit brute_force_hit(const ooc::Hlbvh& h, const ooc::TriangleView& vi
   return best;
 }
 
+/// A ray's crossing of a triangle's plane in double (Cramer's rule; exact enough that no
+/// float scene overflows or underflows it): the independent oracle of the ray/triangle
+/// tests. `det` is 0 for a ray in the plane or a degenerate triangle, and then t, u, v are
+/// NaN.
+struct PlaneCrossing {
+  double det = 0, t = 0, u = 0, v = 0;
+};
+
+inline PlaneCrossing plane_crossing(const ooc::Ray& r, const ooc::Vec3f& a, const ooc::Vec3f& b,
+                                    const ooc::Vec3f& c) {
+  const double e1[3] = {double(b.x) - a.x, double(b.y) - a.y, double(b.z) - a.z};
+  const double e2[3] = {double(c.x) - a.x, double(c.y) - a.y, double(c.z) - a.z};
+  const double d[3] = {r.direction.x, r.direction.y, r.direction.z};
+  const double s[3] = {double(r.origin.x) - a.x, double(r.origin.y) - a.y, double(r.origin.z) - a.z};
+  const double p[3] = {d[1] * e2[2] - d[2] * e2[1], d[2] * e2[0] - d[0] * e2[2], d[0] * e2[1] - d[1] * e2[0]};
+  PlaneCrossing x;
+  x.det = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
+  if (x.det == 0.0) {
+    x.t = x.u = x.v = std::nan("");
+    return x;
+  }
+  const double q[3] = {s[1] * e1[2] - s[2] * e1[1], s[2] * e1[0] - s[0] * e1[2], s[0] * e1[1] - s[1] * e1[0]};
+  x.u = (s[0] * p[0] + s[1] * p[1] + s[2] * p[2]) / x.det;
+  x.v = (d[0] * q[0] + d[1] * q[1] + d[2] * q[2]) / x.det;
+  x.t = (e2[0] * q[0] + e2[1] * q[1] + e2[2] * q[2]) / x.det;
+  return x;
+}
+
 /// True when two hits are the same bits.
 inline bool same_hit(const ooc::Hit& a, const ooc::Hit& b) { return std::memcmp(&a, &b, sizeof a) == 0; }
 
