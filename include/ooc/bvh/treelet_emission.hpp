@@ -54,6 +54,20 @@ OOC_HD inline std::uint64_t treelet_split(const std::uint64_t* codes, std::uint6
 
 }  // namespace detail
 
+/// Where root r of a round lies: its first triangle slot, its triangles, and the first
+/// node of its room (2c - 1 nodes a root of c triangles, the roots consecutive).
+struct TreeletPlace {
+  std::uint64_t slot0;   ///< First triangle slot.
+  std::uint32_t count;   ///< Triangles.
+  std::uint64_t room;    ///< First node of its room.
+};
+
+/// Root r's place from the scan of the round's node lengths (R + 1 entries).
+OOC_HD inline TreeletPlace treelet_place(const std::uint32_t* first_slot, std::uint64_t r) {
+  const std::uint64_t slot0 = first_slot[r];
+  return TreeletPlace{slot0, std::uint32_t(first_slot[r + 1] - slot0), 2 * slot0 - r};
+}
+
 /// Words of a root's BFS level table: the level count, then each level's first node and
 /// the end of the last one.
 inline constexpr std::uint32_t treelet_level_words = treelet_max_levels + 2;
@@ -149,9 +163,9 @@ struct EmitTreeletsKernel {
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
     const std::uint64_t r = block.index();
-    const std::uint64_t slot0 = first_slot[r];
-    const std::uint32_t count = std::uint32_t(first_slot[r + 1] - slot0);
-    const std::uint64_t room = 2 * slot0 - r;  // 2c - 1 nodes a root before this one
+    const TreeletPlace place = treelet_place(first_slot, r);
+    const std::uint64_t slot0 = place.slot0, room = place.room;
+    const std::uint32_t count = place.count;
     const std::uint64_t* root_codes = codes + slot0;
     const std::uint32_t most = leaf_size;
     emit_treelet_levels<block_threads, items>(
@@ -183,9 +197,8 @@ struct RefitTreeletsKernel {
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     const std::uint64_t r = block.index();
-    const std::uint64_t slot0 = first_slot[r];
-    const std::uint64_t tris = first_slot[r + 1] - slot0;
-    const std::uint64_t room = 2 * slot0 - r;
+    const TreeletPlace place = treelet_place(first_slot, r);
+    const std::uint64_t slot0 = place.slot0, tris = place.count, room = place.room;
     const std::uint32_t* table = level_table + r * treelet_level_words;
     const std::uint32_t levels = table[0];
     const std::uint64_t nodes = table[1 + levels];

@@ -253,9 +253,9 @@ struct SahTreeletsKernel {
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
     const std::uint64_t r = block.index();
-    const std::uint64_t slot0 = first_slot[r];
-    const std::uint32_t count = std::uint32_t(first_slot[r + 1] - slot0);
-    const std::uint64_t room = 2 * slot0 - r;  // 2c - 1 nodes a root before this one
+    const TreeletPlace place = treelet_place(first_slot, r);
+    const std::uint64_t slot0 = place.slot0, room = place.room;
+    const std::uint32_t count = place.count;
     std::uint32_t* indices = local_indices + 3 * slot0;
     const Vec3f* vertices = local_vertices + vertex_base[r];
     Aabb* box_of = boxes + slot0;
