@@ -71,17 +71,58 @@ OOC_HD OOC_FORCE_INLINE std::uint64_t merge_path_split(const Key* left, std::uin
   return lo;
 }
 
+namespace detail {
+
+/// One step of a stable two-pointer merge, without a branch (which run a random merge
+/// takes from is unpredictable, and a mispredicted branch costs more than the step): ties
+/// go left. The output slot is `i + j`, the elements of both runs before it. Both
+/// `i < left_count` and `j < right_count` must hold.
+template <class Key, class Value>
+OOC_HD OOC_FORCE_INLINE void merge_step(const Key* lk, const Value* lv, const Key* rk, const Value* rv, Key* ok,
+                                        Value* ov, std::uint64_t& i, std::uint64_t& j) {
+  const Key a = lk[i], b = rk[j];
+  const std::uint64_t tl = !(b < a) ? 1 : 0;
+  ok[i + j] = select_loaded(tl, a, b);
+  ov[i + j] = *select_pointer(tl, lv + i, rv + j);
+  i += tl;
+  j += 1 - tl;
+}
+
+/// The output slots [slot, last) of a stable merge from the split (i, j), with every check:
+/// a walk's end, where one run may be exhausted.
+template <class Key, class Value>
+OOC_HD OOC_FORCE_INLINE void merge_finish(const Key* lk, const Value* lv, std::uint64_t ln, const Key* rk,
+                                          const Value* rv, std::uint64_t rn, Key* ok, Value* ov, std::uint64_t i,
+                                          std::uint64_t j, std::uint64_t slot, std::uint64_t last) {
+  for (; slot < last && i < ln && j < rn; ++slot) merge_step(lk, lv, rk, rv, ok, ov, i, j);
+  // One run is exhausted: the rest of the slots come from the other.
+  for (; slot < last && i < ln; ++slot, ++i) {
+    ok[slot] = lk[i];
+    ov[slot] = lv[i];
+  }
+  for (; slot < last; ++slot, ++j) {
+    ok[slot] = rk[j];
+    ov[slot] = rv[j];
+  }
+}
+
+}  // namespace detail
+
 /// Kernel of `merge_by_rank`: each thread writes `items_per_thread` consecutive output
-/// slots. Its first slot's split between the runs comes from one binary search (the ranks
-/// of the elements there); from there a two-pointer walk hands every element its slot
-/// P + R — its position in its own run plus its rank in the other — exactly the slots of
-/// Figure 2, at a compare per element instead of a binary search.
+/// slots. Where each of its walks starts, the split between the runs comes from one binary
+/// search (the ranks of the elements there); from there a two-pointer walk hands every
+/// element its slot P + R — its position in its own run plus its rank in the other —
+/// exactly the slots of Figure 2, at a compare per element instead of a binary search.
 template <class Key, class Value>
 struct MergeByRankKernel {
   static constexpr std::uint32_t block_threads = 16;
   /// Consecutive output slots a thread writes: 1024 (instead of 256) shrink the searches'
   /// share; a block still covers only 16K slots, so small merges spread over the workers.
   static constexpr std::uint32_t items_per_thread = 1024;
+  /// Independent walks a thread interleaves over equal parts of its slots: one walk's step
+  /// waits on its previous compare (load, compare, pointer update), so a lone walk runs at
+  /// the latency of that chain; interleaved walks overlap their chains.
+  static constexpr std::uint32_t walks = 2;
 
   const Key* left_keys;
   const Value* left_values;
@@ -107,30 +148,32 @@ struct MergeByRankKernel {
       const std::uint64_t first = block.global_thread(t) * items_per_thread;
       if (first >= total) return;
       const std::uint64_t last = first + items_per_thread < total ? first + items_per_thread : total;
-      std::uint64_t i = merge_path_split(lk, ln, rk, rn, first);
-      std::uint64_t j = first - i;
-      std::uint64_t slot = first;
-      // While both runs have elements: a branch-free step (which run a random merge takes
-      // from is unpredictable, and a mispredicted branch costs more than the step). Ties
-      // go left, so the merge is stable.
-      while (slot < last && i < ln && j < rn) {
-        const Key a = lk[i], b = rk[j];
-        const std::uint64_t tl = !(b < a) ? 1 : 0;
-        ok[slot] = detail::select_loaded(tl, a, b);
-        ov[slot] = *detail::select_pointer(tl, lv + i, rv + j);
-        i += tl;
-        j += 1 - tl;
-        ++slot;
+      // Walk w writes the slots [i[w] + j[w], end[w]); all walks are (within one) as long,
+      // so they end together unless one exhausts a run.
+      std::uint64_t i[walks], j[walks], end[walks];
+      for (std::uint32_t w = 0; w < walks; ++w) {
+        const std::uint64_t start = first + (last - first) * w / walks;
+        end[w] = first + (last - first) * (w + 1) / walks;
+        i[w] = merge_path_split(lk, ln, rk, rn, start);
+        j[w] = start - i[w];
       }
-      // One run is exhausted: the rest of the thread's slots come from the other.
-      for (; slot < last && i < ln; ++slot, ++i) {
-        ok[slot] = lk[i];
-        ov[slot] = lv[i];
+      // Steps that no walk can take past its end or past either run (a step takes one
+      // element): those run without checks, the walks interleaved. Ties go left in every
+      // walk, so the merge is stable.
+      for (;;) {
+        std::uint64_t safe = end[0] - i[0] - j[0];
+        for (std::uint32_t w = 0; w < walks; ++w) {
+          const std::uint64_t slots = end[w] - i[w] - j[w];
+          safe = slots < safe ? slots : safe;
+          safe = ln - i[w] < safe ? ln - i[w] : safe;
+          safe = rn - j[w] < safe ? rn - j[w] : safe;
+        }
+        if (safe < 8) break;  // near an end: the checked loops below finish
+        for (std::uint64_t k = 0; k < safe; ++k)
+          for (std::uint32_t w = 0; w < walks; ++w) detail::merge_step(lk, lv, rk, rv, ok, ov, i[w], j[w]);
       }
-      for (; slot < last; ++slot, ++j) {
-        ok[slot] = rk[j];
-        ov[slot] = rv[j];
-      }
+      for (std::uint32_t w = 0; w < walks; ++w)
+        detail::merge_finish(lk, lv, ln, rk, rv, rn, ok, ov, i[w], j[w], i[w] + j[w], end[w]);
     });
   }
 };
