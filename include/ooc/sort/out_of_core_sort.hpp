@@ -102,13 +102,13 @@ class OutOfCoreSorter {
            3 * Arena::template footprint<std::uint32_t>(k) + Arena::alignment +
            align_temp_bytes(device_scan_temp_bytes<std::uint32_t>(k));
   }
-  /// Arena bytes of merge rounds of `m` pairs: two input ranges and the output of m pairs
-  /// each, the carried tails (under b keys a run) and one rank word.
-  static std::uint64_t round_bytes(std::uint64_t m, std::uint64_t stride) {
-    const std::uint64_t pairs = 3 * (Arena::template footprint<Key>(m) + Arena::template footprint<Value>(m));
-    const std::uint64_t carries = 2 * (Arena::template footprint<Key>(2 * stride) +
-                                       Arena::template footprint<Value>(2 * stride));
-    return pairs + carries + Arena::template footprint<std::uint64_t>(1);
+  /// Arena bytes of merge rounds of `m` pairs: one input buffer of m pairs that holds the
+  /// round's ranges of both runs side by side (together they are at most m pairs), the
+  /// output of m pairs and one rank word. The tails a round carries over (under b keys a
+  /// run) wait in the output buffer once it is downloaded, so they take no room of their own.
+  static std::uint64_t round_bytes(std::uint64_t m) {
+    return 2 * (Arena::template footprint<Key>(m) + Arena::template footprint<Value>(m)) +
+           Arena::template footprint<std::uint64_t>(1);
   }
   /// Arena bytes of a sort that keeps all n pairs in the arena: the runs, the merge output
   /// and one bucket sort's radix temp.
@@ -119,7 +119,7 @@ class OutOfCoreSorter {
   /// Arena bytes a sort of n pairs with stride b needs at the least.
   static std::uint64_t min_bytes(std::uint64_t n, std::uint64_t stride) {
     std::uint64_t step = std::max(bucket_bytes(std::min<std::uint64_t>(n, stride)),
-                                  n > stride ? std::max(plan_bytes(n, stride), round_bytes(4 * stride, stride)) : 0);
+                                  n > stride ? std::max(plan_bytes(n, stride), round_bytes(4 * stride)) : 0);
     return sample_bytes(n, stride) + step;
   }
 
@@ -372,7 +372,7 @@ class OutOfCoreSorter {
 
     // In-core when both runs and the output fit at once (Figure 2); else sampled rounds.
     const std::uint64_t free = arena_.largest_free_block();
-    const bool in_core = round_bytes(total, stride_) <= free;
+    const bool in_core = round_bytes(total) <= free;
     std::vector<Boundary> boundaries;
     std::uint64_t budget = total;
     if (in_core) {
@@ -386,14 +386,14 @@ class OutOfCoreSorter {
       const std::uint64_t room = arena_.largest_free_block();
       while (lo < hi) {
         const std::uint64_t mid = lo + (hi - lo + 1) / 2;
-        if (round_bytes(mid, stride_) <= room)
+        if (round_bytes(mid) <= room)
           lo = mid;
         else
           hi = mid - 1;
       }
       budget = lo;
       if (budget < 4 * stride_) {
-        const std::uint64_t need = arena_.used() + round_bytes(4 * stride_, stride_);
+        const std::uint64_t need = arena_.used() + round_bytes(4 * stride_);
         throw SortArenaTooSmall("ooc: out-of-core sort: a sampled merge round needs an arena of at least " +
                                 std::to_string(need) + " bytes (" + format_bytes(need) + "), given " +
                                 std::to_string(arena_.capacity()) + " bytes");
@@ -401,11 +401,9 @@ class OutOfCoreSorter {
     }
 
     ArenaScope<Device> scope(arena_);
-    auto left_in = allocate_pairs(scope, budget, "sort.merge_left");
-    auto right_in = allocate_pairs(scope, budget, "sort.merge_right");
+    // A round's left range at the front of `in`, its right range right after it.
+    auto in = allocate_pairs(scope, budget, "sort.merge_in");
     auto out = allocate_pairs(scope, budget, "sort.merge_out");
-    auto left_carry = allocate_pairs(scope, 2 * stride_, "sort.carry");
-    auto right_carry = allocate_pairs(scope, 2 * stride_, "sort.carry");
     auto rank = scope.template allocate<std::uint64_t>(1, "sort.rank");
 
     // Exact start of the current round in both runs, how far each run is in-core.
@@ -422,10 +420,16 @@ class OutOfCoreSorter {
       while (z + 1 < boundaries.size() && span_of(z + 1) <= budget) ++z;
       const Boundary& b = boundaries[z];
 
-      // Upload what the round needs past what is already in-core.
+      // The tails the last round carried, from the output buffer (where they waited) to
+      // the front of their ranges; then what the round needs past them is uploaded.
       const std::uint64_t left_end = b.left_max(), right_end = b.right_max();
-      upload_pairs(left_in, left_loaded - left_at, keys + left_loaded, values + left_loaded, left_end - left_loaded);
-      upload_pairs(right_in, right_loaded - right_at, right_keys + right_loaded, right_values + right_loaded,
+      const std::uint64_t left_span = left_end - left_at, right_span = right_end - right_at;
+      const std::uint64_t left_carried = left_loaded - left_at, right_carried = right_loaded - right_at;
+      const PairSpan right_in = in.subspan(left_span, right_span);
+      move_pairs(in, 0, out, 0, left_carried);
+      move_pairs(right_in, 0, out, left_carried, right_carried);
+      upload_pairs(in, left_carried, keys + left_loaded, values + left_loaded, left_end - left_loaded);
+      upload_pairs(right_in, right_carried, right_keys + right_loaded, right_values + right_loaded,
                    right_end - right_loaded);
       left_loaded = left_end;
       right_loaded = right_end;
@@ -437,7 +441,7 @@ class OutOfCoreSorter {
         const std::uint64_t other_at = from_right ? left_at : right_at;
         const std::uint64_t search_first = std::max(b.other_first, other_at);
         const Key key = from_right ? right_keys[b.own] : keys[b.own];
-        const PairSpan& other = from_right ? left_in : right_in;
+        const PairSpan& other = from_right ? in : right_in;
         device.launch("sort.boundary_rank", 1,
                       BoundaryRankKernel<Key>{other.keys.data + (search_first - other_at), b.other_last - search_first,
                                               key, from_right ? 1u : 0u, search_first, rank.data});
@@ -448,16 +452,18 @@ class OutOfCoreSorter {
 
       // Merge the round's ranges and write them at the offset their ranks give.
       const std::uint64_t nl = left_stop - left_at, nr = right_stop - right_at;
-      merge_by_rank(device, left_in.keys.data, left_in.values.data, nl, right_in.keys.data, right_in.values.data, nr,
+      merge_by_rank(device, in.keys.data, in.values.data, nl, right_in.keys.data, right_in.values.data, nr,
                     out.keys.data, out.values.data, "sort.merge_range");
       extract_samples(out.keys, nl + nr, first + left_at + right_at);
       arena_.download(out_keys + left_at + right_at, out.keys, 0, nl + nr, "sort.merge");
       arena_.download(out_values + left_at + right_at, out.values, 0, nl + nr, "sort.merge");
       if (!in_core) ++stats.sampled_rounds;
 
-      // What was loaded past the exact boundary stays in the arena for the next round.
-      carry(left_in, left_carry, nl, left_loaded - left_stop);
-      carry(right_in, right_carry, nr, right_loaded - right_stop);
+      // What was loaded past the exact boundary waits in the output buffer, now
+      // downloaded, for the next round (under b keys a run).
+      OOC_ASSERT(left_loaded - left_stop + right_loaded - right_stop <= budget);
+      move_pairs(out, 0, in, nl, left_loaded - left_stop);
+      move_pairs(out, left_loaded - left_stop, right_in, nr, right_loaded - right_stop);
       left_at = left_stop;
       right_at = right_stop;
       next = z + 1;
@@ -467,6 +473,10 @@ class OutOfCoreSorter {
   struct PairSpan {
     DeviceSpan<Key> keys;
     DeviceSpan<Value> values;
+    /// Pairs [offset, offset + count) of this span.
+    PairSpan subspan(std::uint64_t offset, std::uint64_t count) const {
+      return {keys.subspan(offset, count), values.subspan(offset, count)};
+    }
   };
   static PairSpan allocate_pairs(ArenaScope<Device>& scope, std::uint64_t count, const char* label) {
     PairSpan s;
@@ -474,20 +484,20 @@ class OutOfCoreSorter {
     s.values = scope.template allocate<Value>(count, label);
     return s;
   }
-  void upload_pairs(PairSpan& dst, std::uint64_t offset, const Key* keys, const Value* values, std::uint64_t count) {
+  void upload_pairs(const PairSpan& dst, std::uint64_t offset, const Key* keys, const Value* values,
+                    std::uint64_t count) {
     arena_.upload(dst.keys, offset, keys, count, "sort.merge");
     arena_.upload(dst.values, offset, values, count, "sort.merge");
   }
-  /// Moves `span[from, from + count)` to the front of `span` through `staging` (device
-  /// copies never overlap, as cudaMemcpy requires).
-  void carry(PairSpan& span, PairSpan& staging, std::uint64_t from, std::uint64_t count) {
-    if (count == 0 || from == 0) return;
-    OOC_ASSERT(count <= staging.keys.size);
+  /// Copies `count` pairs from `src` at `src_offset` to `dst` at `dst_offset` within device
+  /// memory; the two never overlap (as cudaMemcpy requires): they lie in different buffers.
+  void move_pairs(const PairSpan& dst, std::uint64_t dst_offset, const PairSpan& src, std::uint64_t src_offset,
+                  std::uint64_t count) {
+    if (count == 0) return;
+    OOC_ASSERT(dst_offset + count <= dst.keys.size && src_offset + count <= src.keys.size);
     Device& device = arena_.device();
-    device.copy_on_device(staging.keys.data, span.keys.data + from, count * sizeof(Key));
-    device.copy_on_device(staging.values.data, span.values.data + from, count * sizeof(Value));
-    device.copy_on_device(span.keys.data, staging.keys.data, count * sizeof(Key));
-    device.copy_on_device(span.values.data, staging.values.data, count * sizeof(Value));
+    device.copy_on_device(dst.keys.data + dst_offset, src.keys.data + src_offset, count * sizeof(Key));
+    device.copy_on_device(dst.values.data + dst_offset, src.values.data + src_offset, count * sizeof(Value));
   }
 
   Arena& arena_;
