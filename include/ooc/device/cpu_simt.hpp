@@ -7,6 +7,9 @@
 #pragma once
 
 #include <omp.h>
+#if defined(__SSE2__) && defined(__x86_64__)
+#include <emmintrin.h>
+#endif
 
 #include <algorithm>
 #include <chrono>
@@ -19,6 +22,7 @@
 #include <new>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 
 #include "ooc/config.hpp"
 #include "ooc/device/kernel.hpp"
@@ -49,6 +53,42 @@ struct KernelStats {
 };
 
 namespace detail {
+/// `copy_streaming` on the CPU: x86 non-temporal stores (SSE2, which every x86-64 has) for
+/// 4- and 8-byte items, 16 bytes at a time once the destination is aligned; a plain
+/// copy elsewhere. The stores bypass the caches and skip the read of the lines they fill.
+/// (Plain stores for the partial lines at a run's ends measured slower.)
+template <class T>
+inline void copy_streaming(T* to, const T* from, std::uint32_t count) {
+#if defined(__SSE2__) && defined(__x86_64__)
+  if constexpr ((sizeof(T) == 4 || sizeof(T) == 8) && alignof(T) == sizeof(T)) {
+    using Word = std::conditional_t<sizeof(T) == 8, long long, int>;
+    auto store_one = [&](std::uint32_t q) {
+      Word w;
+      std::memcpy(&w, from + q, sizeof(T));
+      if constexpr (sizeof(T) == 8)
+        _mm_stream_si64(reinterpret_cast<long long*>(to + q), w);
+      else
+        _mm_stream_si32(reinterpret_cast<int*>(to + q), w);
+    };
+    std::uint32_t q = 0;
+    for (; q < count && (reinterpret_cast<std::uintptr_t>(to + q) & 15u) != 0; ++q) store_one(q);
+    constexpr std::uint32_t per_vector = 16 / sizeof(T);
+    for (; q + per_vector <= count; q += per_vector)
+      _mm_stream_si128(reinterpret_cast<__m128i*>(to + q), _mm_loadu_si128(reinterpret_cast<const __m128i*>(from + q)));
+    for (; q < count; ++q) store_one(q);
+    return;
+  }
+#endif
+  for (std::uint32_t q = 0; q < count; ++q) to[q] = from[q];
+}
+
+/// Orders this thread's streaming stores before what follows (they are weakly ordered).
+inline void streaming_store_fence() {
+#if defined(__SSE2__) && defined(__x86_64__)
+  _mm_sfence();
+#endif
+}
+
 /// SplitMix64: a counter-based generator, so a shuffled order depends only on its inputs.
 inline std::uint64_t splitmix64(std::uint64_t x) {
   x += 0x9E3779B97F4A7C15ull;
@@ -149,6 +189,16 @@ class CpuBlock {
     return __atomic_load_n(p, __ATOMIC_RELAXED);
   }
 
+  /// Copies `from[0..count)` to global memory at `to` with streaming stores where the
+  /// hardware has them (x86 non-temporal stores; CUDA's `__stcs` on a GPU back end): for
+  /// output this launch does not read again, whose cached stores would first read every
+  /// line they write. The launch ends with a store fence, so the copies are visible to
+  /// the host and to later launches; this launch must not read them.
+  template <class T>
+  OOC_FORCE_INLINE void copy_streaming(T* to, const T* from, std::uint32_t count) const {
+    detail::copy_streaming(to, from, count);
+  }
+
   /// Adds `v` to a word of this block's shared storage; returns the old value. Only the
   /// threads of this block touch it, and on the CPU they never run at the same time.
   template <class T>
@@ -241,6 +291,7 @@ class CpuSimtDevice {
           CpuBlock<block_threads> block(std::uint32_t(b), std::uint32_t(blocks), shuffle ? order : nullptr, seed);
           kernel(block, *shared);
         }
+        detail::streaming_store_fence();  // this worker's copy_streaming stores, before the launch returns
         ::operator delete(raw, std::align_val_t(64));
       }
     }
