@@ -22,6 +22,7 @@
 #include "ooc/device/operators.hpp"
 #include "ooc/memory/arena.hpp"
 #include "ooc/scene/aabb.hpp"
+#include "ooc/scene/setup_kernels.hpp"
 
 namespace ooc {
 
@@ -178,11 +179,42 @@ struct EmitTreeletsKernel {
   }
 };
 
+namespace detail {
+// The lower bound of two box coordinates without NaN, bit for bit `min_f` (-0 below +0):
+// a plain minimum, then the sign of a zero result fixed. `min_f`'s tie test on every
+// comparison compiles to branches, which the two children of a node, in no order of size,
+// defeat about once a node and axis.
+OOC_HD inline float union_lo(float a, float b) {
+  const float m = b < a ? b : a;
+  const std::uint32_t zero = 0u - std::uint32_t(m == 0.0f);
+  return bits_float(float_bits(m) | ((float_bits(a) | float_bits(b)) & zero & 0x80000000u));
+}
+// The upper bound (see `union_lo`; +0 above -0), bit for bit `max_f`.
+OOC_HD inline float union_hi(float a, float b) {
+  const float m = a < b ? b : a;
+  const std::uint32_t zero = 0u - std::uint32_t(m == 0.0f);
+  return bits_float((float_bits(m) & ~(zero & 0x80000000u)) | (float_bits(a) & float_bits(b) & zero & 0x80000000u));
+}
+}  // namespace detail
+
+/// The union of two boxes with no NaN coordinate (every box the refit makes: a corner box
+/// ignores NaN), bit for bit `Aabb::empty()` grown by `a`, then `b`.
+OOC_HD inline Aabb box_union(const Aabb& a, const Aabb& b) {
+  return Aabb{{detail::union_lo(a.lo.x, b.lo.x), detail::union_lo(a.lo.y, b.lo.y), detail::union_lo(a.lo.z, b.lo.z)},
+              {detail::union_hi(a.hi.x, b.hi.x), detail::union_hi(a.hi.y, b.hi.y), detail::union_hi(a.hi.z, b.hi.z)}};
+}
+
 /// Kernel: block r writes treelet r's segment (hlbvh.hpp) at word `segment_offset[r]` of
 /// the round's segment buffer: its links, its local geometry, and its boxes, refit level
 /// by level from the deepest — a leaf over its triangles' corners, an inner node over its
 /// children's boxes already in the segment (exact min/max: the bits do not depend on the
 /// order).
+///
+/// Each thread takes one contiguous share of every copy and of every level (the nodes of a
+/// level are independent; their children are the next level, in the same order): on the
+/// CPU emulator, whose phase runs the threads one after the other, a block then sweeps each
+/// array once, where a stride of the block size between a thread's items had swept it once
+/// a thread. A GPU reads the shares uncoalesced, at the same result.
 struct RefitTreeletsKernel {
   static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
   const std::uint32_t* first_slot;      ///< R + 1 (see EmitTreeletsKernel).
@@ -193,6 +225,18 @@ struct RefitTreeletsKernel {
   const std::uint32_t* vertex_base;     ///< R + 1: root r's first vertex.
   const std::uint64_t* segment_offset;  ///< Per root: first word in `out`.
   std::uint32_t* out;                   ///< The round's segments.
+
+  /// Thread `t`'s share [begin, end) of `count` items.
+  struct Share {
+    std::uint64_t begin;  ///< First item.
+    std::uint64_t end;    ///< One past the last.
+  };
+  /// Thread `t`'s contiguous share of `count` items.
+  OOC_HD static Share share(std::uint32_t t, std::uint64_t count) {
+    const std::uint64_t per = (count + block_threads - 1) / block_threads;
+    const std::uint64_t begin = std::uint64_t(t) * per < count ? std::uint64_t(t) * per : count;
+    return Share{begin, begin + per < count ? begin + per : count};
+  }
 
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
@@ -214,31 +258,39 @@ struct RefitTreeletsKernel {
     const Vec3f* vertices = local_vertices + v0;
     block.phase([&](std::uint32_t t) {
       const std::uint32_t* src_links = reinterpret_cast<const std::uint32_t*>(ln);
-      for (std::uint64_t w = t; w < 2 * nodes; w += block_threads) link_words[w] = src_links[w];
+      const Share l = share(t, 2 * nodes);
+      for (std::uint64_t w = l.begin; w < l.end; ++w) link_words[w] = src_links[w];
       if (index_bytes == 4) {
-        for (std::uint64_t w = t; w < 3 * tris; w += block_threads) index_words[w] = indices[w];
+        const Share x = share(t, 3 * tris);
+        for (std::uint64_t w = x.begin; w < x.end; ++w) index_words[w] = indices[w];
       } else {
         // Two 16-bit indices a word, the first in the low half (little-endian, as the
         // tracer's 16-bit view reads them); an odd count ends with a zero half.
         const std::uint64_t corners = 3 * tris;
-        for (std::uint64_t w = t; 2 * w < corners; w += block_threads)
+        const Share x = share(t, (corners + 1) / 2);
+        for (std::uint64_t w = x.begin; w < x.end; ++w)
           index_words[w] = (indices[2 * w] & 0xFFFFu) | (2 * w + 1 < corners ? indices[2 * w + 1] << 16 : 0u);
       }
       const std::uint32_t* src_vertices = reinterpret_cast<const std::uint32_t*>(vertices);
-      for (std::uint64_t w = t; w < 3 * verts; w += block_threads) vertex_words[w] = src_vertices[w];
+      const Share v = share(t, 3 * verts);
+      for (std::uint64_t w = v.begin; w < v.end; ++w) vertex_words[w] = src_vertices[w];
     });
     for (std::uint32_t l = levels; l-- > 0;) {
       const std::uint32_t first = table[1 + l], last = table[2 + l];
       block.phase([&](std::uint32_t t) {
-        for (std::uint32_t i = first + t; i < last; i += block_threads) {
+        const Share s = share(t, last - first);
+        for (std::uint64_t i = first + s.begin; i < first + s.end; ++i) {
           const NodeLink link = ln[i];
-          Aabb box = Aabb::empty();
+          Aabb box;
           if (link.is_inner()) {
-            box.grow(boxes[link.index]);
-            box.grow(boxes[link.index + 1]);
+            box = box_union(boxes[link.index], boxes[link.index + 1]);
           } else {
-            for (std::uint32_t tri = link.index; tri < link.index + link.count; ++tri)
-              for (std::uint32_t c = 0; c < 3; ++c) box.grow(vertices[indices[3 * tri + c]]);
+            const std::uint32_t* c = indices + 3 * std::uint64_t(link.index);
+            box = corner_box(vertices[c[0]], vertices[c[1]], vertices[c[2]]);
+            for (std::uint32_t k = 1; k < link.count; ++k) {
+              c += 3;
+              box = box_union(box, corner_box(vertices[c[0]], vertices[c[1]], vertices[c[2]]));
+            }
           }
           boxes[i] = box;
         }

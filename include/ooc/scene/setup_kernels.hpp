@@ -54,6 +54,50 @@ enum BoundsSlot : std::uint32_t {
   bounds_slot_count = 12,   ///< Keys in the reduction.
 };
 
+namespace detail {
+// The lowest of three coordinates as `Aabb::empty()` grown by each in turn gives it (NaN
+// ignored, -0 below +0): plain minima, which ignore a NaN as `min_f` does, then one fix
+// of the sign of a zero result. `min_f`'s own tie test on every comparison compiles to
+// branches that a triangle's corners, in no order, defeat about once an axis.
+OOC_HD inline float corner_lo(float a, float b, float c) {
+  float m = a < __builtin_huge_valf() ? a : __builtin_huge_valf();
+  m = b < m ? b : m;
+  m = c < m ? c : m;
+  const std::uint32_t neg_zero = std::uint32_t(float_bits(a) == 0x80000000u) |
+                                 std::uint32_t(float_bits(b) == 0x80000000u) |
+                                 std::uint32_t(float_bits(c) == 0x80000000u);
+  return bits_float(float_bits(m) | ((neg_zero & std::uint32_t(m == 0.0f)) << 31));
+}
+// The highest of three coordinates (see `corner_lo`; +0 above -0).
+OOC_HD inline float corner_hi(float a, float b, float c) {
+  float m = -__builtin_huge_valf() < a ? a : -__builtin_huge_valf();
+  m = m < b ? b : m;
+  m = m < c ? c : m;
+  const std::uint32_t pos_zero =
+      std::uint32_t(float_bits(a) == 0u) | std::uint32_t(float_bits(b) == 0u) | std::uint32_t(float_bits(c) == 0u);
+  return bits_float(float_bits(m) & ~((pos_zero & std::uint32_t(m == 0.0f)) << 31));
+}
+}  // namespace detail
+
+/// The box of a triangle's corners, bit for bit `Aabb::empty()` grown by `p0`, `p1`, `p2`
+/// in turn (NaN coordinates ignored, -0 below +0), at a fraction of its cost in the
+/// setup and refit kernels (see `detail::corner_lo`).
+OOC_HD inline Aabb corner_box(const Vec3f& p0, const Vec3f& p1, const Vec3f& p2) {
+  return Aabb{{detail::corner_lo(p0.x, p1.x, p2.x), detail::corner_lo(p0.y, p1.y, p2.y),
+               detail::corner_lo(p0.z, p1.z, p2.z)},
+              {detail::corner_hi(p0.x, p1.x, p2.x), detail::corner_hi(p0.y, p1.y, p2.y),
+               detail::corner_hi(p0.z, p1.z, p2.z)}};
+}
+
+/// How a launch's kernel reads corners: the form of its `SetupGeometry`, fixed for the
+/// whole launch, so that the kernels are compiled once a form and their per-triangle loop
+/// carries no test of the form.
+enum class SetupForm : std::uint32_t {
+  corners = 0,    ///< Gathered corners, 3 a triangle.
+  indices32 = 1,  ///< 32-bit indices into a vertex range.
+  indices64 = 2,  ///< 64-bit indices into a vertex range.
+};
+
 /// Where a kernel reads the corners of its triangles (a POD view into device memory): either
 /// gathered corners (3 a triangle), or an index slice into a vertex range [vertex_base, ...).
 struct SetupGeometry {
@@ -63,13 +107,37 @@ struct SetupGeometry {
   std::uint64_t vertex_base = 0;     ///< Scene id of the first vertex in `positions`.
   std::uint32_t index_bytes = 4;     ///< 4 or 8.
 
-  /// Corner `c` (0..2) of triangle `i` of the view.
+  /// The form this view reads its corners in.
+  OOC_HD SetupForm form() const {
+    return corners != nullptr ? SetupForm::corners : (index_bytes == 4 ? SetupForm::indices32 : SetupForm::indices64);
+  }
+  /// Vertex `v` (a scene id) of the range.
+  OOC_HD Vec3f vertex(std::uint64_t v) const {
+    const float* p = positions + 3 * (v - vertex_base);
+    return {p[0], p[1], p[2]};
+  }
+  /// The box of triangle `i` of the view, read in form `Form` (which must be `form()`):
+  /// the three indices first, then the three corners, so that the loads overlap.
+  template <SetupForm Form>
+  OOC_HD Aabb box(std::uint64_t i) const {
+    if constexpr (Form == SetupForm::corners) {
+      const Vec3f* c = corners + 3 * i;
+      return corner_box(c[0], c[1], c[2]);
+    } else if constexpr (Form == SetupForm::indices32) {
+      const std::uint32_t* t = static_cast<const std::uint32_t*>(indices) + 3 * i;
+      const std::uint32_t a = t[0], b = t[1], c = t[2];
+      return corner_box(vertex(a), vertex(b), vertex(c));
+    } else {
+      const std::uint64_t* t = static_cast<const std::uint64_t*>(indices) + 3 * i;
+      const std::uint64_t a = t[0], b = t[1], c = t[2];
+      return corner_box(vertex(a), vertex(b), vertex(c));
+    }
+  }
+  /// Corner `c` (0..2) of triangle `i` of the view (any form; for tests and host code).
   OOC_HD Vec3f corner(std::uint64_t i, std::uint32_t c) const {
     if (corners != nullptr) return corners[3 * i + c];
-    const std::uint64_t v = (index_bytes == 4 ? std::uint64_t(static_cast<const std::uint32_t*>(indices)[3 * i + c])
-                                              : static_cast<const std::uint64_t*>(indices)[3 * i + c]) -
-                            vertex_base;
-    return {positions[3 * v], positions[3 * v + 1], positions[3 * v + 2]};
+    return vertex(index_bytes == 4 ? std::uint64_t(static_cast<const std::uint32_t*>(indices)[3 * i + c])
+                                   : static_cast<const std::uint64_t*>(indices)[3 * i + c]);
   }
   /// The view from its triangle `first` on.
   OOC_HD SetupGeometry from(std::uint64_t first) const {
@@ -83,13 +151,15 @@ struct SetupGeometry {
 };
 
 /// Kernel: reduces the boxes and centroids of `n` triangles (corners read from a
-/// `SetupGeometry`) into
-/// 12 order keys (`BoundsSlot`), one tree reduction per block and one atomic min per
-/// block and slot.
+/// `SetupGeometry` in form `Form`) into 12 order keys (`BoundsSlot`), one tree reduction
+/// per block and one atomic min per block and slot.
+template <SetupForm Form>
 struct SceneBoundsKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
-  /// Triangles a thread (strided by the block size), so that the block's reduction —
-  /// 255 steps of 12 minima — is paid once a 4K triangles, not once a 256.
+  /// Triangles a thread, so that the block's reduction — 255 steps of 12 minima — is paid
+  /// once a 4K triangles, not once a 256. A thread takes consecutive triangles: on the
+  /// CPU emulator the block then reads its triangles in one sweep (a stride of the block
+  /// size between a thread's triangles had made the sweep 16 strided passes).
   static constexpr std::uint32_t items = 16;
   /// Triangles a block.
   static constexpr std::uint32_t block_items = block_threads * items;
@@ -108,23 +178,27 @@ struct SceneBoundsKernel {
     block.phase([&](std::uint32_t t) {
       std::uint32_t key[bounds_slot_count];
       for (std::uint32_t s = 0; s < bounds_slot_count; ++s) key[s] = 0xFFFFFFFFu;
-      const std::uint64_t first = block.index() * std::uint64_t(block_items) + t;
-      for (std::uint32_t item = 0; item < items; ++item) {
-        const std::uint64_t i = first + std::uint64_t(item) * block_threads;
-        if (i >= n) break;
-        Aabb box = Aabb::empty();
-        for (std::uint32_t c = 0; c < 3; ++c) box.grow(geometry.corner(i, c));
+      const std::uint64_t first = block.index() * std::uint64_t(block_items) + std::uint64_t(t) * items;
+      const std::uint64_t end = first + items < n ? first + items : n;
+      for (std::uint64_t i = first; i < end; ++i) {
+        const Aabb box = geometry.template box<Form>(i);
         const Vec3f centroid = triangle_centroid(box);
         auto take = [&](std::uint32_t slot, float v) {
           const std::uint32_t k = float_order_key(v);
           key[slot] = k < key[slot] ? k : key[slot];
         };
-        for (int a = 0; a < 3; ++a) {
-          take(bounds_lo + a, box.lo[a]);
-          take(bounds_neg_hi + a, -box.hi[a]);
-          take(centroid_lo + a, centroid[a]);
-          take(centroid_neg_hi + a, -centroid[a]);
-        }
+        take(bounds_lo + 0, box.lo.x);
+        take(bounds_lo + 1, box.lo.y);
+        take(bounds_lo + 2, box.lo.z);
+        take(bounds_neg_hi + 0, -box.hi.x);
+        take(bounds_neg_hi + 1, -box.hi.y);
+        take(bounds_neg_hi + 2, -box.hi.z);
+        take(centroid_lo + 0, centroid.x);
+        take(centroid_lo + 1, centroid.y);
+        take(centroid_lo + 2, centroid.z);
+        take(centroid_neg_hi + 0, -centroid.x);
+        take(centroid_neg_hi + 1, -centroid.y);
+        take(centroid_neg_hi + 2, -centroid.z);
       }
       for (std::uint32_t s = 0; s < bounds_slot_count; ++s) shared.key[s][t] = key[s];
     });
@@ -143,7 +217,9 @@ struct SceneBoundsKernel {
   }
 };
 
-/// Kernel: each triangle's box, centroid and Morton code from its corners (`SetupGeometry`).
+/// Kernel: each triangle's box, centroid and Morton code from its corners (`SetupGeometry`
+/// in form `Form`).
+template <SetupForm Form>
 struct TriangleSetupKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
   SetupGeometry geometry;     ///< The triangles' corners, in device memory.
@@ -159,8 +235,7 @@ struct TriangleSetupKernel {
     block.phase([&](std::uint32_t t) {
       const std::uint64_t i = block.global_thread(t);
       if (i >= n) return;
-      Aabb box = Aabb::empty();
-      for (std::uint32_t c = 0; c < 3; ++c) box.grow(geometry.corner(i, c));
+      const Aabb box = geometry.template box<Form>(i);
       const Vec3f centroid = triangle_centroid(box);
       if (boxes != nullptr) boxes[i] = box;
       if (centroids != nullptr) centroids[i] = centroid;
@@ -168,6 +243,24 @@ struct TriangleSetupKernel {
     });
   }
 };
+
+/// Launches `Kernel<Form>` made by `make(form_tag)` for the form of `geometry` (one
+/// dispatch a launch; the kernels themselves never test the form).
+template <template <SetupForm> class Kernel, class Device, class Make>
+void launch_setup_kernel(Device& device, const char* label, std::uint64_t blocks, const SetupGeometry& geometry,
+                         const Make& make) {
+  switch (geometry.form()) {
+    case SetupForm::corners:
+      device.launch(label, blocks, make(Kernel<SetupForm::corners>{}));
+      break;
+    case SetupForm::indices32:
+      device.launch(label, blocks, make(Kernel<SetupForm::indices32>{}));
+      break;
+    case SetupForm::indices64:
+      device.launch(label, blocks, make(Kernel<SetupForm::indices64>{}));
+      break;
+  }
+}
 
 /// How the setup stage brings the scene's geometry to the device.
 enum class SetupGeometryMode : std::uint32_t {
@@ -419,18 +512,26 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   };
 
   // Pass 1: scene bounds and centroid bounds.
+  auto launch_bounds = [&](const SetupGeometry& g, std::uint64_t count) {
+    launch_setup_kernel<SceneBoundsKernel>(device, "setup.bounds",
+                                           blocks_for(count, SceneBoundsKernel<SetupForm::corners>::block_items), g,
+                                           [&](auto k) {
+                                             k.geometry = g;
+                                             k.n = count;
+                                             k.keys = keys.data;
+                                             return k;
+                                           });
+  };
   std::uint32_t host_keys[bounds_slot_count];
   for (std::uint32_t& k : host_keys) k = 0xFFFFFFFFu;
   arena.upload(keys, host_keys, "setup.bounds_keys");
   if (resident) {
-    device.launch("setup.bounds", blocks_for(n, SceneBoundsKernel::block_items),
-                  SceneBoundsKernel{geometry, n, keys.data});
+    launch_bounds(geometry, n);
   } else {
     for (std::uint64_t b = 0; b < bucket_count; ++b) {
       const std::uint64_t count = std::min(bucket, n - b * bucket);
       geometry = load_bucket(b, true);
-      device.launch("setup.bounds", blocks_for(count, SceneBoundsKernel::block_items),
-                    SceneBoundsKernel{geometry, count, keys.data});
+      launch_bounds(geometry, count);
     }
   }
   arena.download(host_keys, keys, "setup.bounds_keys");
@@ -456,9 +557,17 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
     const std::uint64_t b = resident ? step : (step == 0 ? bucket_count - 1 : step - 1);
     const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
     const SetupGeometry g = resident ? geometry.from(first) : (step == 0 ? geometry : load_bucket(b, false));
-    device.launch("setup.triangles", blocks_for(count, TriangleSetupKernel::block_threads),
-                  TriangleSetupKernel{g, count, quantizer, want_boxes ? boxes.data : nullptr,
-                                      want_centroids ? centroids.data : nullptr, codes.data});
+    launch_setup_kernel<TriangleSetupKernel>(
+        device, "setup.triangles", blocks_for(count, TriangleSetupKernel<SetupForm::corners>::block_threads), g,
+        [&](auto k) {
+          k.geometry = g;
+          k.n = count;
+          k.quantizer = quantizer;
+          k.boxes = want_boxes ? boxes.data : nullptr;
+          k.centroids = want_centroids ? centroids.data : nullptr;
+          k.codes = codes.data;
+          return k;
+        });
     if (want_boxes) arena.download(outputs.boxes + first, boxes, 0, count, "setup.boxes");
     if (want_centroids) arena.download(outputs.centroids + first, centroids, 0, count, "setup.centroids");
     arena.download(outputs.codes + first, codes, 0, count, "setup.codes");
