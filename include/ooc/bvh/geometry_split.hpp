@@ -11,7 +11,7 @@
 ///   sorted position.
 /// - STI = the sorted triangle indices at TIP, through paging; VI = their three vertex
 ///   indices from the scene's index buffer, through paging.
-/// - Keys (root << 32 | vertex) with the corner slot as value are radix-sorted; head flags
+/// - Keys (root << vertex bits | vertex) with the corner slot as value are radix-sorted; head flags
 ///   VH mark each key unlike its predecessor, and their exclusive scan SVH numbers the
 ///   round's distinct (root, vertex) pairs. A root's first key is a head, so the SVH there
 ///   is the root's vertex base, and a corner's local index is its pair number minus it.
@@ -123,7 +123,9 @@ OOC_HD inline std::uint32_t root_of_slot(const std::uint32_t* first_slot, std::u
   return std::uint32_t(lo);
 }
 
-/// Keys (root << 32 | vertex) and values (corner slot 3k + c).
+/// Keys (root << vertex_bits | vertex) and values (corner slot 3k + c). The root sits
+/// just above the bits the scene's vertex ids need, not at bit 32, so that the sort runs
+/// over the bits the keys use (fewer passes) and orders them the same.
 struct VertexKeysKernel {
   static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
   const std::uint32_t* first_slot;
@@ -132,6 +134,7 @@ struct VertexKeysKernel {
   std::uint32_t* values;
   std::uint64_t roots;
   std::uint64_t slots;
+  std::uint32_t vertex_bits;  ///< Bits of the largest vertex id (`vertex_key_bits`).
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
@@ -139,7 +142,7 @@ struct VertexKeysKernel {
       if (k >= slots) return;
       const std::uint64_t root = root_of_slot(first_slot, roots, k);
       for (std::uint32_t c = 0; c < 3; ++c) {
-        keys[3 * k + c] = (root << 32) | vi[k].v[c];
+        keys[3 * k + c] = (root << vertex_bits) | vi[k].v[c];
         values[3 * k + c] = std::uint32_t(3 * k + c);
       }
     });
@@ -189,13 +192,14 @@ struct LocalIndicesKernel {
   const std::uint32_t* vertex_base;
   std::uint32_t* local_indices;
   std::uint64_t n;
+  std::uint32_t vertex_bits;  ///< The keys' vertex bits (see VertexKeysKernel).
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
       const std::uint64_t j = block.global_thread(t);
       if (j >= n) return;
       const std::uint32_t pair = svh[j] + vh[j] - 1;
-      local_indices[values[j]] = pair - vertex_base[keys[j] >> 32];
+      local_indices[values[j]] = pair - vertex_base[keys[j] >> vertex_bits];
     });
   }
 };
@@ -210,6 +214,7 @@ struct LoadLocalVerticesKernel {
   Vec3f* local_vertices;
   std::uint32_t* status;
   std::uint64_t n;
+  std::uint32_t vertex_bits;  ///< The keys' vertex bits (see VertexKeysKernel).
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
@@ -220,7 +225,7 @@ struct LoadLocalVerticesKernel {
         return;
       }
       Vec3f p;
-      if (!positions.read(block, keys[j] & 0xFFFFFFFFull, std::uint32_t(j), p)) return;
+      if (!positions.read(block, keys[j] & ((std::uint64_t(1) << vertex_bits) - 1), std::uint32_t(j), p)) return;
       local_vertices[svh[j]] = p;
       status[j] = 0;
     });
@@ -231,6 +236,14 @@ struct LoadLocalVerticesKernel {
 inline int root_key_bits(std::uint64_t roots) {
   int bits = 0;
   while (bits < 32 && (std::uint64_t(1) << bits) < roots) ++bits;
+  return bits;
+}
+
+/// Bits of the key's vertex part for a scene of `vertices` vertices (ids below it; at
+/// least 1, at most 32).
+inline std::uint32_t vertex_key_bits(std::uint64_t vertices) {
+  std::uint32_t bits = 1;
+  while (bits < 32 && (std::uint64_t(1) << bits) < vertices) ++bits;
   return bits;
 }
 
@@ -415,10 +428,11 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   }
 
   // Per-root vertex deduplication: sort (root, vertex) keys, VH, SVH.
+  const std::uint32_t vertex_bits = detail::vertex_key_bits(pools.positions.size());
   device.launch("stage3a.keys", blocks_for(m, detail::VertexKeysKernel::block_threads),
-                detail::VertexKeysKernel{g.first_slot.data, vi.data, keys.data, values.data, r, m});
+                detail::VertexKeysKernel{g.first_slot.data, vi.data, keys.data, values.data, r, m, vertex_bits});
   device_radix_sort_pairs(counted, keys.data, values.data, corners, temp.data, temp_bytes, 0,
-                          32 + detail::root_key_bits(r));
+                          int(vertex_bits) + detail::root_key_bits(r));
   device.launch("stage3a.vh", blocks_for(corners, detail::VertexHeadsKernel::block_threads),
                 detail::VertexHeadsKernel{keys.data, vh.data, corners});
   const std::uint32_t distinct = device_exclusive_sum(counted, vh.data, svh.data, corners, temp.data, temp_bytes);
@@ -427,7 +441,7 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
                 detail::VertexBaseKernel{g.first_slot.data, svh.data, g.vertex_base.data, r, distinct});
   device.launch("stage3a.local_indices", blocks_for(corners, detail::LocalIndicesKernel::block_threads),
                 detail::LocalIndicesKernel{keys.data, values.data, vh.data, svh.data, g.vertex_base.data,
-                                           g.local_indices.data, corners});
+                                           g.local_indices.data, corners, vertex_bits});
   {
     auto& positions = pools.positions;
     account(driver.run(
@@ -435,7 +449,8 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
         [&](const PagingRound& round) {
           device.launch(round.label, blocks_for(corners, detail::LoadLocalVerticesKernel::block_threads),
                         detail::LoadLocalVerticesKernel{keys.data, vh.data, svh.data, positions.view(),
-                                                        g.local_vertices.data, round.status.data, corners});
+                                                        g.local_vertices.data, round.status.data, corners,
+                                                        vertex_bits});
         },
         positions));
   }
