@@ -81,3 +81,19 @@ TEST_CASE("merge by rank: disjoint, interleaved and extreme keys") {
   check_merge(low, one_big);
   check_merge(one_big, low);
 }
+
+TEST_CASE("merge by rank: sizes around a thread's slots and the halves its two walks take") {
+  // A thread writes 1024 slots in two walks of 512: runs that end, or splits that fall,
+  // right before, at and after those marks, with ties (3 distinct keys) and without.
+  std::mt19937_64 rng(7);
+  for (std::size_t left : {0u, 255u, 511u, 512u, 513u, 1023u, 1024u, 1025u, 1537u, 2048u}) {
+    for (std::size_t right : {1u, 511u, 512u, 1024u, 1025u, 3000u}) {
+      for (std::uint64_t key_range : {std::uint64_t(3), std::uint64_t(0)}) {
+        CAPTURE(left);
+        CAPTURE(right);
+        CAPTURE(key_range);
+        check_merge(make_run(left, key_range, rng), make_run(right, key_range, rng));
+      }
+    }
+  }
+}

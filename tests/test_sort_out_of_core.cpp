@@ -215,3 +215,25 @@ TEST_CASE("out-of-core sort: bit-identical on every device, a too-small arena na
     CHECK(std::string(e.what()).find(std::to_string(least) + " bytes") != std::string::npos);
   }
 }
+
+TEST_CASE("out-of-core sort: rounds capped by round_pairs or as large as the arena holds, the same pairs") {
+  const auto input = make_keys(Pattern::few_distinct, 100003, 5);
+  ooc::OutOfCoreSortConfig config;
+  config.sample_stride = 512;
+  config.bucket_pairs = 8192;
+  const ooc::CpuSimtOptions options = ooc_test::make_device().options();
+  const std::uint64_t capacity = 600 * 1024;  // rounds of up to ~25K pairs, runs of up to 100K
+  std::uint64_t last_rounds = 0;
+  // From the largest rounds to the smallest (1 is raised to 4b = 2048 pairs).
+  for (std::uint64_t round_pairs : {std::uint64_t(0), std::uint64_t(16384), std::uint64_t(4096), std::uint64_t(1)}) {
+    CAPTURE(round_pairs);
+    config.round_pairs = round_pairs;
+    Result r = run_sort(input, capacity, config, options);
+    check_against_stable_sort(input, r);
+    check_traffic(r, input.size());
+    CHECK_FALSE(r.stats.resident);
+    CHECK(r.stats.sampled_merges > 0);
+    CHECK(r.stats.sampled_rounds > last_rounds);  // smaller rounds, more of them
+    last_rounds = r.stats.sampled_rounds;
+  }
+}

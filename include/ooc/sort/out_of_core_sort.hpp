@@ -47,6 +47,13 @@ namespace ooc {
 struct OutOfCoreSortConfig {
   std::uint64_t bucket_pairs = 32ull << 20;  ///< S_b, pairs per bucket sorted in-core (§5.1: 32M); clamped to what the arena holds.
   std::uint32_t sample_stride = 16384;       ///< b, every b-th key sampled (a power of two; §7's page of 16K primitives); lowered when the arena is small.
+  /// Most pairs one round of a sampled merge takes (raised to 4b where it is less; 0: as
+  /// many as the arena holds). A round uploads its ranges, merges them and downloads the
+  /// result: 256K pairs (6 MiB in and out) stay in a CPU's last-level cache through all
+  /// three, where rounds of the whole arena go to memory each time (the CPU SIMT back end
+  /// at 2^26 pairs, arena 1/16: the merge levels a third faster). On a GPU a smaller round
+  /// costs a few more launches and copies of the same bytes.
+  std::uint64_t round_pairs = 1ull << 18;
 };
 
 /// What one out-of-core sort did.
@@ -392,6 +399,7 @@ class OutOfCoreSorter {
           hi = mid - 1;
       }
       budget = lo;
+      if (config_.round_pairs != 0) budget = std::min(budget, std::max<std::uint64_t>(config_.round_pairs, 4 * stride_));
       if (budget < 4 * stride_) {
         const std::uint64_t need = arena_.used() + round_bytes(4 * stride_);
         throw SortArenaTooSmall("ooc: out-of-core sort: a sampled merge round needs an arena of at least " +
