@@ -94,11 +94,16 @@ OOC_HD OOC_FORCE_INLINE bool closer_hit(float t, std::uint32_t position, const H
 }
 
 /// Ordered descent from the inner node whose children are `left` and `left + 1`: both
-/// boxes tested, the nearer child taken into `node`, the farther pushed with its entry
-/// distance. False when neither child is hit (the caller pops).
-OOC_HD OOC_FORCE_INLINE bool descend_nearer(const Aabb* boxes, std::uint32_t left, const RayPrecomputed& r, float tmin,
-                                            const Hit& best, std::uint32_t* stack, float* stack_t, std::uint32_t& sp,
-                                            std::uint32_t& node) {
+/// boxes tested, the nearer child taken into `node` and its link into `link`, the farther
+/// pushed with its entry distance. False when neither child is hit (the caller pops).
+/// Both children's links are read beside their boxes, before the tests decide which is
+/// needed: the two loads (boxes and links are separate arrays, §7) then overlap instead
+/// of the link's waiting for the box test.
+OOC_HD OOC_FORCE_INLINE bool descend_nearer(const Aabb* boxes, const NodeLink* links, std::uint32_t left,
+                                            const RayPrecomputed& r, float tmin, const Hit& best,
+                                            std::uint32_t* stack, float* stack_t, std::uint32_t& sp,
+                                            std::uint32_t& node, NodeLink& link) {
+  const NodeLink link_l = links[left], link_r = links[left + 1];
   float tl, tr;
   const float cull = cull_distance(best.t);
   const bool hl = intersect_box(r.box, boxes[left], tmin, cull, tl);
@@ -110,10 +115,12 @@ OOC_HD OOC_FORCE_INLINE bool descend_nearer(const Aabb* boxes, std::uint32_t lef
     stack_t[sp] = right_first ? tl : tr;
     ++sp;
     node = right_first ? left + 1 : left;
+    link = right_first ? link_r : link_l;
     return true;
   }
   if (hl || hr) {
     node = hl ? left : left + 1;
+    link = hl ? link_l : link_r;
     return true;
   }
   return false;
@@ -129,10 +136,10 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_
   float stack_t[max_traversal_stack];
   std::uint32_t sp = 0;
   std::uint32_t node = 0;
+  NodeLink link = v.links[0];
   for (;;) {
-    const NodeLink link = v.links[node];
     if (link.is_inner()) {
-      if (descend_nearer(v.boxes, link.index, r, tmin, best, stack, stack_t, sp, node)) continue;
+      if (descend_nearer(v.boxes, v.links, link.index, r, tmin, best, stack, stack_t, sp, node, link)) continue;
     } else {
       for (std::uint32_t i = link.index, end = link.index + link.count; i < end; ++i) {
         const Vec3f a = v.corner(i, 0), b = v.corner(i, 1), c = v.corner(i, 2);
@@ -155,6 +162,7 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_
       --sp;
       if (stack_t[sp] <= cull_distance(best.t)) {
         node = stack[sp];
+        link = v.links[node];
         break;
       }
     }
@@ -184,10 +192,10 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
       break;
     }
     // Descend through inner top nodes, nearer child first.
+    NodeLink link = links[node];
     for (;;) {
-      const NodeLink link = links[node];
       if (link.is_inner()) {
-        if (descend_nearer(boxes, link.index, r, tmin, best, stack, stack_t, sp, node)) continue;
+        if (descend_nearer(boxes, links, link.index, r, tmin, best, stack, stack_t, sp, node, link)) continue;
         break;  // neither child: pop
       }
       // A large root: walk its treelet if at hand, else suspend on it.
