@@ -72,6 +72,9 @@ void BM_out_of_core_sort(benchmark::State& state) {
   state.counters["levels"] = double(stats.merge_levels);
   state.counters["rounds"] = double(stats.sampled_rounds);
   state.counters["resident"] = stats.resident ? 1.0 : 0.0;
+  // The last iteration's split between the bucket sorts and the merge levels (wall ms).
+  state.counters["bucket_ms"] = stats.bucket_seconds * 1e3;
+  state.counters["merge_ms"] = stats.merge_seconds * 1e3;
   state.counters["h2d_per_data"] = double(stats.traffic.to_device.bytes) / double(n * pair_bytes);
   state.counters["bytes_moved_per_pair"] = double(stats.traffic.bytes()) / double(n);
   state.SetLabel(divisor == 0 ? "arena=everything" : "arena=1/" + std::to_string(divisor));
