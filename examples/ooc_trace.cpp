@@ -150,6 +150,9 @@ int main(int argc, char** argv) {
                  "and --treelet-sah, more of the tree")
       ->capture_default_str()
       ->check(CLI::Range(std::uint64_t(0), std::uint64_t(1) << 24));
+  app.add_flag("--top-sah", config.top_sah,
+               "rebuild the nodes above the treelets by SAH over the treelets (the Morton top of stages 1-2 "
+               "otherwise)");
   app.add_option("--treelet-sah", config.treelet_sah_bins,
                  "build each treelet by binned SAH with this many bins an axis (2 to 64; 0 = the paper's radix "
                  "treelets)")
@@ -244,9 +247,11 @@ int main(int argc, char** argv) {
               ooc::format_bytes(scene.bytes()).c_str(), load_seconds);
   std::printf("  device %s, arena %s, pages of %u elements, root bits %u, leaf %u%s\n", device.name().c_str(),
               ooc::format_bytes(arena_bytes).c_str(), page, config.root_bits, config.leaf_size,
-              config.treelet_sah_bins == 0 ? ""
-                                           : (", SAH treelets of " + std::to_string(config.treelet_sah_bins) + " bins")
-                                                 .c_str());
+              (std::string(config.treelet_sah_bins == 0
+                                ? ""
+                                : ", SAH treelets of " + std::to_string(config.treelet_sah_bins) + " bins") +
+               (config.top_sah ? ", SAH top" : ""))
+                  .c_str());
   if (n > 0xFFFFFFFFull || scene.vertex_count() > 0xFFFFFFFFull) {
     std::fprintf(stderr, "ooc_trace: %s has %s triangles and %s vertices; the build numbers both with 32 bits (at most %s)\n",
                  scene_spec.c_str(), thousands(n).c_str(), thousands(scene.vertex_count()).c_str(),
@@ -456,6 +461,7 @@ int main(int argc, char** argv) {
                         {"morton_bits_per_axis", config.morton_bits_per_axis},
                         {"large_root_threshold", build.threshold},
                         {"treelet_sah_bins", config.treelet_sah_bins},
+                        {"top_sah", config.top_sah},
                         {"nodes", tree.nodes.size()},
                         {"top_nodes", build.top_nodes},
                         {"large_roots", build.large_roots},

@@ -15,6 +15,7 @@
 #include "ooc/bvh/root_treelet.hpp"
 #include "ooc/bvh/sah.hpp"
 #include "ooc/bvh/top_refit.hpp"
+#include "ooc/bvh/top_sah.hpp"
 #include "ooc/bvh/tree.hpp"
 #include "ooc/bvh/treelet_emission.hpp"
 #include "ooc/bvh/treelet_sah.hpp"

@@ -30,6 +30,7 @@
 #include "ooc/bvh/mid_levels.hpp"
 #include "ooc/bvh/root_treelet.hpp"
 #include "ooc/bvh/top_refit.hpp"
+#include "ooc/bvh/top_sah.hpp"
 #include "ooc/bvh/treelet_emission.hpp"
 #include "ooc/bvh/treelet_sah.hpp"
 #include "ooc/memory/arena.hpp"
@@ -70,6 +71,10 @@ struct HlbvhBuildConfig {
   /// paper's radix treelets; 2 to `treelet_sah_max_bins` builds each treelet by binned
   /// SAH with that many bins an axis, reordering the triangles inside the large root.
   std::uint32_t treelet_sah_bins = 0;
+  /// The top-level quality step (issue 8, top_sah.hpp): false keeps stages 1–2's Morton
+  /// top; true rebuilds the nodes above the large roots by SAH over the treelets, in place
+  /// of the top refit (host work of the order of the large roots, nothing through the arena).
+  bool top_sah = false;
   /// Pairs a sort bucket (§5.1: 32M, clamped to the arena).
   std::uint64_t sort_bucket_pairs = 32ull << 20;
   /// Fraction of the free arena (beyond stage 3's least) stage 3a's three paged arrays
@@ -432,16 +437,21 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
   {
     BuildStageFigures s = stage("refit");
     const auto start = std::chrono::steady_clock::now();
-    const std::uint64_t need = top_refit_arena_bytes<Device>(h.top_links.size(), k_roots, p);
-    if (need > arena.free_bytes())
-      throw BuildArenaTooSmall("ooc: the top refit needs " + std::to_string(need) + " free arena bytes (" +
-                                   format_bytes(need) + "), given " + std::to_string(arena.free_bytes()),
-                               need, arena.free_bytes());
-    TopRefitStats st;
-    refit_top_nodes(arena, h.top_links, root_boxes, h.top_boxes, p, config.paging, &st);
+    if (config.top_sah && h.treelets.size() > 1) {
+      rebuild_top_sah(h);  // its boxes are the treelet roots' unions: nothing to refit
+      stats.top_nodes = h.top_links.size();
+    } else {
+      const std::uint64_t need = top_refit_arena_bytes<Device>(h.top_links.size(), k_roots, p);
+      if (need > arena.free_bytes())
+        throw BuildArenaTooSmall("ooc: the top refit needs " + std::to_string(need) + " free arena bytes (" +
+                                     format_bytes(need) + "), given " + std::to_string(arena.free_bytes()),
+                                 need, arena.free_bytes());
+      TopRefitStats st;
+      refit_top_nodes(arena, h.top_links, root_boxes, h.top_boxes, p, config.paging, &st);
+      s.traffic = st.traffic;
+      s.rounds = st.rounds;
+    }
     s.seconds = detail::seconds_since(start);
-    s.traffic = st.traffic;
-    s.rounds = st.rounds;
     recorded.push_back(s);
   }
   stats.peak_arena_bytes = arena.peak();
