@@ -12,7 +12,8 @@
 //   ooc_build            triangles -> the HLBVH layout through the arena (every stage);
 //                        h2d/d2h bytes a triangle, the structure's bytes a triangle
 //   ooc_build_sah        the same with stage 3b's SAH quality step (issue 8), at large-
-//                        root thresholds of 2^k triangles; its SAH over Embree MEDIUM's
+//                        root thresholds of 2^k triangles, and/or the SAH top over the
+//                        treelets; its SAH over Embree MEDIUM's
 //   reference_hierarchy  sorted codes and boxes -> tree (emission and refit only)
 //   reference_full       triangles -> boxes, codes, sort, tree (all serial)
 //   embree_commit        rtcCommitScene on a filled scene (buffer copies not timed)
@@ -122,8 +123,9 @@ void BM_ooc_build(benchmark::State& state) {
   for (const ooc::BuildStageFigures& s : stats.stages) state.counters[s.name + "_ms"] = s.seconds * 1e3;
 }
 
-// The in-core build with binned-SAH treelets of range(1) bins an axis and a large-root
-// threshold of 2^range(2) triangles (2^30: the whole scene one treelet), leaf size 1.
+// The in-core build with binned-SAH treelets of range(1) bins an axis (0: radix treelets)
+// and a large-root threshold of 2^range(2) triangles (2^30: the whole scene one treelet),
+// leaf size 1; range(3) = 1 rebuilds the top by SAH over the treelets (top_sah.hpp).
 void BM_ooc_build_sah(benchmark::State& state) {
   using Device = ooc::CpuSimtDevice;
   const std::int64_t millions = state.range(0);
@@ -132,6 +134,7 @@ void BM_ooc_build_sah(benchmark::State& state) {
   ooc::HlbvhBuildConfig config;
   config.treelet_sah_bins = std::uint32_t(state.range(1));
   config.large_root_threshold = std::uint64_t(1) << state.range(2);
+  config.top_sah = state.range(3) != 0;
   Device device;
   // Stage 3 takes about 240 arena bytes a triangle of its largest root with the step.
   ooc::DeviceArena<Device> arena(device, std::max<std::uint64_t>(8 * scene.bytes(), 320 * n));
@@ -199,8 +202,9 @@ BENCHMARK(BM_ooc_build)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_ooc_build_sah)
-    ->ArgNames({"Mtris", "bins", "threshold_log2"})
-    ->ArgsProduct({{1, 4}, {16, 32}, {14, 20, 30}})
+    ->ArgNames({"Mtris", "bins", "threshold_log2", "top_sah"})
+    ->ArgsProduct({{1, 4}, {16, 32}, {14, 20, 30}, {0}})
+    ->ArgsProduct({{1, 4}, {0, 8, 16}, {14}, {1}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_reference_hierarchy)->ArgName("Mtris")->Arg(1)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -63,6 +63,22 @@ string(JSON sah_bins GET "${sah_stats}" build treelet_sah_bins)
 if(NOT sah_checksum STREQUAL sah_checksum2 OR NOT sah_valid OR NOT sah_bins EQUAL 16)
   message(FATAL_ERROR "SAH treelets: checksums ${sah_checksum} / ${sah_checksum2}, valid ${sah_valid}, bins ${sah_bins}")
 endif()
+# The SAH top (--top-sah) over the same SAH treelets: the same for any arena and thread
+# count, valid, and cheaper than the Morton top.
+run(0 ${MODEL} --build-only --arena 3MiB --page 1024 --treelet-sah 16 --leaf 4 --top-sah --stats ${WORK_DIR}/top.json)
+run(0 ${MODEL} --build-only --arena 64MiB --page 1024 --treelet-sah 16 --leaf 4 --top-sah --threads 1 --stats ${WORK_DIR}/top2.json)
+file(READ ${WORK_DIR}/top.json top_stats)
+file(READ ${WORK_DIR}/top2.json top_stats2)
+string(JSON top_checksum GET "${top_stats}" build tree_checksum)
+string(JSON top_checksum2 GET "${top_stats2}" build tree_checksum)
+string(JSON top_valid GET "${top_stats}" build valid)
+string(JSON top_flag GET "${top_stats}" build top_sah)
+string(JSON top_cost GET "${top_stats}" build sah_cost)
+string(JSON morton_top_cost GET "${sah_stats}" build sah_cost)
+if(NOT top_checksum STREQUAL top_checksum2 OR NOT top_valid OR NOT top_flag OR NOT top_cost LESS morton_top_cost)
+  message(FATAL_ERROR "SAH top: checksums ${top_checksum} / ${top_checksum2}, valid ${top_valid}, flag ${top_flag}, "
+                      "cost ${top_cost} vs the Morton top's ${morton_top_cost}")
+endif()
 # An arena below the minimum names it and fails.
 execute_process(COMMAND ${OOC_TRACE} ${MODEL} --build-only --arena 64KiB RESULT_VARIABLE rc ERROR_VARIABLE err OUTPUT_QUIET)
 if(rc EQUAL 0 OR NOT err MATCHES "needs")
