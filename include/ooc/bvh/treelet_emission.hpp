@@ -42,13 +42,15 @@ OOC_HD inline std::uint64_t treelet_split(const std::uint64_t* codes, std::uint6
   const std::uint64_t a = codes[first], b = codes[last];
   if (a == b) return first + count / 2;
   const std::uint64_t bit = std::uint64_t(1) << (63 - count_leading_zeros64(a ^ b));
-  std::uint64_t lo = first + 1, hi = last;
-  while (lo < hi) {
-    const std::uint64_t mid = lo + (hi - lo) / 2;
-    if (codes[mid] & bit)
-      hi = mid;
-    else
-      lo = mid + 1;
+  // The first of the candidates [lo, lo + n) with the bit set (the last one has it),
+  // halving n each step whatever the probe gives: the probe only moves lo, by a select,
+  // so no branch depends on the codes (one on the probe had been mispredicted every
+  // other step).
+  std::uint64_t lo = first + 1, n = last - first;
+  while (n > 1) {
+    const std::uint64_t half = n / 2;
+    lo = (codes[lo + half - 1] & bit) ? lo : lo + half;
+    n -= half;
   }
   return lo;
 }
@@ -147,8 +149,8 @@ OOC_HD void emit_treelet_levels(Block& block, BlockScanStorage<std::uint32_t, Th
 /// treelet's node count and level table (`emit_treelet_levels`), each split by the radix
 /// rule over the root's codes.
 struct EmitTreeletsKernel {
-  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  static constexpr std::uint32_t items = 4;            ///< Nodes a thread per scan.
+  static constexpr std::uint32_t block_threads = 64;   ///< Threads per block.
+  static constexpr std::uint32_t items = 16;           ///< Nodes a thread per scan.
   /// Shared storage: the inner-flag scan.
   struct Shared {
     BlockScanStorage<std::uint32_t, block_threads> scan;  ///< Inner nodes a thread, then their output rank.
