@@ -171,6 +171,7 @@ struct SceneBoundsKernel {
   SetupGeometry geometry;  ///< The triangles' corners, in device memory.
   std::uint64_t n;         ///< Triangles.
   std::uint32_t* keys;     ///< 12 keys in device memory, initialised to all-ones.
+  Vec3f* centroids;        ///< Out: n centroids (device) for pass 2 (`CentroidCodesKernel`), or nullptr.
 
   /// Runs one block.
   template <class Block>
@@ -183,6 +184,7 @@ struct SceneBoundsKernel {
       for (std::uint64_t i = first; i < end; ++i) {
         const Aabb box = geometry.template box<Form>(i);
         const Vec3f centroid = triangle_centroid(box);
+        if (centroids != nullptr) centroids[i] = centroid;
         auto take = [&](std::uint32_t slot, float v) {
           const std::uint32_t k = float_order_key(v);
           key[slot] = k < key[slot] ? k : key[slot];
@@ -240,6 +242,26 @@ struct TriangleSetupKernel {
       if (boxes != nullptr) boxes[i] = box;
       if (centroids != nullptr) centroids[i] = centroid;
       codes[i] = morton60(centroid, quantizer);
+    });
+  }
+};
+
+/// Kernel: each triangle's Morton code from its centroid, which pass 1 left on the device
+/// (`SceneBoundsKernel::centroids`): the same bits as `TriangleSetupKernel`'s codes, without
+/// reading the corners a second time.
+struct CentroidCodesKernel {
+  static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
+  const Vec3f* centroids;     ///< n centroids (device).
+  std::uint64_t n;            ///< Triangles.
+  MortonQuantizer quantizer;  ///< Of the whole scene's centroid bounds.
+  std::uint64_t* codes;       ///< Out: n Morton codes (device).
+
+  /// Runs one block.
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t i = block.global_thread(t);
+      if (i < n) codes[i] = morton60(centroids[i], quantizer);
     });
   }
 };
@@ -511,6 +533,21 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
     return SetupGeometry{corners.data, nullptr, nullptr, 0, view.index_bytes};
   };
 
+  // The outputs of pass 2 (allocated now: they are alive in pass 2 beside everything else).
+  DeviceSpan<Aabb> boxes{};
+  DeviceSpan<Vec3f> centroids{};
+  if (want_boxes) boxes = scope.template allocate<Aabb>(bucket, "setup.boxes");
+  if (want_centroids) centroids = scope.template allocate<Vec3f>(bucket, "setup.centroids");
+  DeviceSpan<std::uint64_t> codes = scope.template allocate<std::uint64_t>(bucket, "setup.codes");
+  // Resident, codes alone, and room left for every centroid: pass 1 keeps the centroids on
+  // the device and pass 2 quantizes them, instead of reading every triangle's corners
+  // again. Only spare room is taken (the plan above is the same either way) and no byte
+  // more crosses to the host.
+  DeviceSpan<Vec3f> centroid_cache{};
+  if (resident && !want_boxes && !want_centroids &&
+      arena.largest_free_block() >= DeviceArena<Device>::template footprint<Vec3f>(n))
+    centroid_cache = scope.template allocate<Vec3f>(n, "setup.centroid_cache");
+
   // Pass 1: scene bounds and centroid bounds.
   auto launch_bounds = [&](const SetupGeometry& g, std::uint64_t count) {
     launch_setup_kernel<SceneBoundsKernel>(device, "setup.bounds",
@@ -519,6 +556,7 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
                                              k.geometry = g;
                                              k.n = count;
                                              k.keys = keys.data;
+                                             k.centroids = centroid_cache.data;
                                              return k;
                                            });
   };
@@ -548,14 +586,15 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   // last bucket, still on the device, then goes from the first; each triangle's results
   // depend on it alone, so the order changes nothing but the traffic.
   const MortonQuantizer quantizer = MortonQuantizer::of(result.centroid_bounds, config.morton_bits_per_axis);
-  DeviceSpan<Aabb> boxes{};
-  DeviceSpan<Vec3f> centroids{};
-  if (want_boxes) boxes = scope.template allocate<Aabb>(bucket, "setup.boxes");
-  if (want_centroids) centroids = scope.template allocate<Vec3f>(bucket, "setup.centroids");
-  DeviceSpan<std::uint64_t> codes = scope.template allocate<std::uint64_t>(bucket, "setup.codes");
   for (std::uint64_t step = 0; step < bucket_count; ++step) {
     const std::uint64_t b = resident ? step : (step == 0 ? bucket_count - 1 : step - 1);
     const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
+    if (centroid_cache.data != nullptr) {
+      device.launch("setup.codes", blocks_for(count, CentroidCodesKernel::block_threads),
+                    CentroidCodesKernel{centroid_cache.data + first, count, quantizer, codes.data});
+      arena.download(outputs.codes + first, codes, 0, count, "setup.codes");
+      continue;
+    }
     const SetupGeometry g = resident ? geometry.from(first) : (step == 0 ? geometry : load_bucket(b, false));
     launch_setup_kernel<TriangleSetupKernel>(
         device, "setup.triangles", blocks_for(count, TriangleSetupKernel<SetupForm::corners>::block_threads), g,
