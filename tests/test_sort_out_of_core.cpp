@@ -237,3 +237,18 @@ TEST_CASE("out-of-core sort: rounds capped by round_pairs or as large as the are
     last_rounds = r.stats.sampled_rounds;
   }
 }
+
+TEST_CASE("out-of-core sort: a bucket lowered to the least that needs as many merge levels") {
+  // 2^21 + 12345 pairs in 28 MB: the arena holds buckets of ~1.14M pairs, so two buckets
+  // and one level; the least bucket with one level is half the pairs, rounded up to the
+  // stride (16K): 1'064'960 pairs, above the floor of 1M.
+  const std::uint64_t n = (1u << 21) + 12345;
+  const auto input = make_keys(Pattern::morton60, n, 21);
+  Result r = run_sort(input, 28u << 20, {}, ooc_test::make_device().options());
+  check_against_stable_sort(input, r);
+  check_traffic(r, n);
+  CHECK_FALSE(r.stats.resident);
+  CHECK(r.stats.buckets == 2);
+  CHECK(r.stats.merge_levels == 1);
+  CHECK(r.stats.bucket_pairs == 1064960);
+}

@@ -45,7 +45,7 @@ namespace ooc {
 
 /// Options of the out-of-core sort.
 struct OutOfCoreSortConfig {
-  std::uint64_t bucket_pairs = 32ull << 20;  ///< S_b, pairs per bucket sorted in-core (§5.1: 32M); clamped to what the arena holds, then lowered to the least that needs as many merge levels.
+  std::uint64_t bucket_pairs = 32ull << 20;  ///< S_b, pairs per bucket sorted in-core (§5.1: 32M); clamped to what the arena holds, then lowered (not below 1M) to the least that needs as many merge levels.
   std::uint32_t sample_stride = 16384;       ///< b, every b-th key sampled (a power of two; §7's page of 16K primitives); lowered when the arena is small.
   /// Most pairs one round of a sampled merge takes (raised to 4b where it is less; 0: as
   /// many as the arena holds). A round uploads its ranges, merges them and downloads the
@@ -86,6 +86,9 @@ struct SortPlan {
   std::uint64_t bucket_pairs = 0;
   std::uint64_t stride = 0;
 };
+
+/// The least pairs `plan` lowers a bucket to while the merge levels stay as few.
+inline constexpr std::uint64_t balanced_bucket_floor = 1ull << 20;
 
 template <class Device, class Key, class Value>
 class OutOfCoreSorter {
@@ -157,14 +160,16 @@ class OutOfCoreSorter {
       }
       if (lo < n) {
         lo = std::max<std::uint64_t>(lo / stride * stride, stride);
-        // The least bucket, a multiple of the stride, with as few merge levels: every
-        // level moves all pairs whatever the bucket size, while a smaller bucket sorts in
-        // a smaller working set (2^24 pairs in an arena of 1/16: 34 buckets of 496K pairs
-        // or 64 of 256K, six levels either way; the bucket sorts ~12 % faster on the CPU).
+        // The least bucket, a multiple of the stride, with as few merge levels, down to
+        // 1M pairs: every level moves all pairs whatever the bucket size, while a smaller
+        // bucket sorts in a smaller working set (2^26 pairs in an arena of 1/16: 64
+        // buckets of 1M pairs instead of 33 of 2M, six levels either way; the radix sorts
+        // ~8 % faster on the CPU). Below 1M pairs a bucket's forty-odd radix launches
+        // start to cost what its cache saves.
         std::uint64_t levels = 0;
         while ((std::uint64_t(1) << levels) < blocks_for(n, lo)) ++levels;
         const std::uint64_t balanced = blocks_for(blocks_for(n, std::uint64_t(1) << levels), stride) * stride;
-        lo = std::min(lo, balanced);
+        lo = std::min(lo, std::max(balanced, balanced_bucket_floor));
       }
       return {lo, stride};
     }
