@@ -264,6 +264,14 @@ std::vector<Setting> make_settings(bool quick) {
       c.treelet_sah_bins = 16;
       c.large_root_threshold = 1u << 20;
     });
+  // The top's quality step: the nodes above the treelets by SAH over the treelets
+  // (top_sah.hpp), alone and over SAH treelets.
+  add("top_sah", "top_sah", [](ooc::HlbvhBuildConfig& c) { c.top_sah = true; });
+  if (!quick)
+    add("top_sah", "top_sah,sah_bins=16", [](ooc::HlbvhBuildConfig& c) {
+      c.top_sah = true;
+      c.treelet_sah_bins = 16;
+    });
   add("test", "test=fast", none, ooc::TriangleTest::fast);
   // Presets: what a user would set together.
   add(
