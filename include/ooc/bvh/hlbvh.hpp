@@ -19,8 +19,8 @@
 
 #include <cstdint>
 #include <cstring>
-#include <stdexcept>
 #include <new>
+#include <stdexcept>
 #include <string>
 #include <type_traits>
 #include <utility>

@@ -37,7 +37,8 @@ OOC_HD inline Vec3f triangle_centroid(const Aabb& box) { return box.center(); }
 /// depend on the order in which blocks arrive.
 OOC_HD inline std::uint32_t float_order_key(float f) {
   const std::uint32_t u = float_bits(f);
-  return (u & 0x80000000u) ? ~u : (u | 0x80000000u);
+  // ~u for a negative float, u with the sign bit set otherwise: one xor, no branch.
+  return u ^ (std::uint32_t(std::int32_t(u) >> 31) | 0x80000000u);
 }
 /// Inverse of `float_order_key`.
 OOC_HD inline float float_from_order_key(std::uint32_t key) {
@@ -185,22 +186,15 @@ struct SceneBoundsKernel {
         const Aabb box = geometry.template box<Form>(i);
         const Vec3f centroid = triangle_centroid(box);
         if (centroids != nullptr) centroids[i] = centroid;
-        auto take = [&](std::uint32_t slot, float v) {
-          const std::uint32_t k = float_order_key(v);
-          key[slot] = k < key[slot] ? k : key[slot];
-        };
-        take(bounds_lo + 0, box.lo.x);
-        take(bounds_lo + 1, box.lo.y);
-        take(bounds_lo + 2, box.lo.z);
-        take(bounds_neg_hi + 0, -box.hi.x);
-        take(bounds_neg_hi + 1, -box.hi.y);
-        take(bounds_neg_hi + 2, -box.hi.z);
-        take(centroid_lo + 0, centroid.x);
-        take(centroid_lo + 1, centroid.y);
-        take(centroid_lo + 2, centroid.z);
-        take(centroid_neg_hi + 0, -centroid.x);
-        take(centroid_neg_hi + 1, -centroid.y);
-        take(centroid_neg_hi + 2, -centroid.z);
+        // The 12 values in slot order, folded as one array: the same operation on each,
+        // which the compiler runs several slots at a time.
+        const float v[bounds_slot_count] = {box.lo.x,   box.lo.y,    box.lo.z,    -box.hi.x,
+                                            -box.hi.y,  -box.hi.z,   centroid.x,  centroid.y,
+                                            centroid.z, -centroid.x, -centroid.y, -centroid.z};
+        for (std::uint32_t s = 0; s < bounds_slot_count; ++s) {
+          const std::uint32_t k = float_order_key(v[s]);
+          key[s] = k < key[s] ? k : key[s];
+        }
       }
       for (std::uint32_t s = 0; s < bounds_slot_count; ++s) shared.key[s][t] = key[s];
     });
