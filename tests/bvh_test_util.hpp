@@ -12,6 +12,7 @@
 #include <vector>
 
 #include <ooc/bvh.hpp>
+#include <ooc/scene.hpp>
 
 namespace ooc_test {
 
@@ -137,6 +138,26 @@ inline std::string layout_difference(const ooc::Hlbvh& h, const ooc::Hlbvh& e) {
   if (h.segments.size() != e.segments.size()) return "segment words";
   for (std::size_t w = 0; w < h.segments.size(); ++w)
     if (h.segments[w] != e.segments[w]) return "segment word " + std::to_string(w);
+  return "";
+}
+
+/// "" when `h` is valid over `scene`'s triangles in its own order (`triangle_ids`): the
+/// validator with tight boxes and leaves of at most `leaf` triangles, and the ids a
+/// permutation of the scene's triangles; else what is wrong.
+inline std::string hlbvh_invalidity(const ooc::Hlbvh& h, const ooc::Scene& scene, std::uint32_t leaf) {
+  const ooc::TriangleView view = scene.view();
+  ooc::ValidateOptions options;
+  options.leaf_size = leaf;
+  options.tight_boxes = true;
+  const ooc::BvhValidation report = ooc::validate_tree(
+      ooc::hlbvh_canonical_tree(h), [&](std::uint64_t i) { return view.triangle_bounds(h.triangle_ids[i]); }, options);
+  if (!report.ok()) return report.summary();
+  if (h.triangle_ids.size() != scene.triangle_count()) return "triangle ids: not one a triangle";
+  std::vector<std::uint8_t> seen(scene.triangle_count(), 0);
+  for (std::uint32_t id : h.triangle_ids) {
+    if (id >= seen.size() || seen[id] != 0) return "triangle ids: not a permutation";
+    seen[id] = 1;
+  }
   return "";
 }
 

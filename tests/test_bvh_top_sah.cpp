@@ -101,7 +101,8 @@ void check_top_splits(const ooc::Hlbvh& h) {
 }
 
 // The SAH top against the Morton top of the same build: the same segment words, each
-// treelet with the same triangles, the triangles a permutation, a valid tree, a lower cost.
+// treelet with the same triangles, a valid tree over a permutation of the triangles, a
+// lower cost.
 void check_against_morton(const ooc::Hlbvh& top_sah, const ooc::Hlbvh& morton, const ooc::Scene& scene,
                           std::uint32_t leaf) {
   REQUIRE(top_sah.treelets.size() == morton.treelets.size());
@@ -121,15 +122,8 @@ void check_against_morton(const ooc::Hlbvh& top_sah, const ooc::Hlbvh& morton, c
                      top_sah.triangle_ids.begin() + std::ptrdiff_t(s.first_primitive + s.triangle_count),
                      morton.triangle_ids.begin() + std::ptrdiff_t(same->first_primitive)));
   }
-  const ooc::BvhTree tree = ooc::hlbvh_canonical_tree(top_sah);
-  const ooc::TriangleView view = scene.view();
-  ooc::ValidateOptions options;
-  options.leaf_size = leaf;
-  options.tight_boxes = true;
-  const ooc::BvhValidation report =
-      ooc::validate_tree(tree, [&](std::uint64_t i) { return view.triangle_bounds(top_sah.triangle_ids[i]); }, options);
-  CHECK_MESSAGE(report.ok(), report.summary());
-  CHECK(ooc::sah_cost(tree) < ooc::sah_cost(ooc::hlbvh_canonical_tree(morton)));
+  CHECK(ooc_test::hlbvh_invalidity(top_sah, scene, leaf) == "");
+  CHECK(ooc::sah_cost(ooc::hlbvh_canonical_tree(top_sah)) < ooc::sah_cost(ooc::hlbvh_canonical_tree(morton)));
 }
 
 ooc::Scene bunny() { return ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj").scene; }

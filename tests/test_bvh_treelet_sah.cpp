@@ -51,26 +51,6 @@ ooc::Hlbvh build(Device& device, const ooc::Scene& scene, std::uint64_t arena_by
   return h;
 }
 
-// Validates the built tree over the triangles in its own order.
-void check_valid(const ooc::Hlbvh& h, const ooc::Scene& scene, std::uint32_t leaf) {
-  const ooc::BvhTree tree = ooc::hlbvh_canonical_tree(h);
-  const ooc::TriangleView view = scene.view();
-  ooc::ValidateOptions options;
-  options.leaf_size = leaf;
-  options.tight_boxes = true;
-  const ooc::BvhValidation report =
-      ooc::validate_tree(tree, [&](std::uint64_t i) { return view.triangle_bounds(h.triangle_ids[i]); }, options);
-  CHECK_MESSAGE(report.ok(), report.summary());
-  // The ids are a permutation of the scene's triangles.
-  std::vector<std::uint8_t> seen(scene.triangle_count(), 0);
-  bool permutation = h.triangle_ids.size() == scene.triangle_count();
-  for (std::uint32_t id : h.triangle_ids) {
-    permutation = permutation && id < seen.size() && seen[id] == 0;
-    if (id < seen.size()) seen[id] = 1;
-  }
-  CHECK(permutation);
-}
-
 ooc::Scene bunny() { return ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj").scene; }
 
 }  // namespace
@@ -102,7 +82,7 @@ TEST_CASE("SAH treelets: the bunny equals the host reference for bins, leaf size
     const ooc::Hlbvh h = build(device, scene, c.arena, config);
     CHECK(layout_difference(h, o.layout) == "");
     CHECK(ooc::same_tree(ooc::hlbvh_canonical_tree(h), o.rebuilt.tree));
-    check_valid(h, scene, c.leaf);
+    CHECK(ooc_test::hlbvh_invalidity(h, scene, c.leaf) == "");
     // The step reorders the triangles and lowers the cost.
     const double sah = ooc::sah_cost(ooc::hlbvh_canonical_tree(h));
     CHECK(sah < o.radix_sah);
@@ -129,7 +109,7 @@ TEST_CASE("SAH treelets: procedural extremes equal the reference and validate") 
       config.page_elements = 4096;
       const ooc::Hlbvh h = build(device, scene, 32ull << 20, config);
       CHECK(layout_difference(h, o.layout) == "");
-      check_valid(h, scene, leaf);
+      CHECK(ooc_test::hlbvh_invalidity(h, scene, leaf) == "");
     }
   }
 }
@@ -153,7 +133,7 @@ TEST_CASE("SAH treelets: a treelet that SAH would peel one triangle a level stay
   config.treelet_sah_bins = 2;
   const ooc::Hlbvh h = build(device, scene, 16ull << 20, config);
   CHECK(layout_difference(h, o.layout) == "");
-  check_valid(h, scene, 1);
+  CHECK(ooc_test::hlbvh_invalidity(h, scene, 1) == "");
   REQUIRE(h.treelets.size() == 1);
   // Depth of the treelet, from its BFS links.
   const ooc::TreeletView v = h.treelet(0);
