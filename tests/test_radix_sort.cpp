@@ -181,6 +181,27 @@ TEST_CASE("radix sort of a large input (2^20 pairs)") {
   check_sort<std::uint64_t, std::uint32_t>(device, Keys::morton60, 1u << 20, 0, 64);
 }
 
+TEST_CASE("radix sort: streaming and cached output stores give the same order") {
+  // A 1-byte cache makes every pass stream its output (as a sort larger than the CPU's
+  // cache does), an unbounded one none; 4- and 8-byte keys and values, keys alone.
+  for (std::size_t cache : {std::size_t(1), ~std::size_t(0)}) {
+    CAPTURE(cache);
+    ooc::CpuSimtOptions options;
+    options.cache_bytes = cache;
+    ooc::CpuSimtDevice device(options);
+    CHECK(device.cache_bytes() == cache);
+    check_sort<std::uint64_t, std::uint32_t>(device, Keys::random, 50001, 0, 64);
+    check_sort<std::uint32_t, std::uint64_t>(device, Keys::random, 40003, 0, 32);
+    check_sort<std::uint64_t, std::uint64_t>(device, Keys::few_distinct, 30007, 0, 64);
+    std::vector<std::uint64_t> keys = make_keys<std::uint64_t>(Keys::random, 20011, 5);
+    std::vector<std::uint64_t> expected = keys;
+    std::sort(expected.begin(), expected.end());
+    Temp temp(ooc::device_radix_sort_temp_bytes<std::uint64_t, void>(keys.size()));
+    ooc::device_radix_sort_keys(device, keys.data(), keys.size(), temp.data(), temp.size());
+    CHECK(keys == expected);
+  }
+}
+
 TEST_CASE("radix sort rejects a too-small buffer and bad bit ranges") {
   ooc::CpuSimtDevice device = ooc_test::make_device();
   const std::uint64_t n = 5000;

@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <fstream>
 #include <map>
 #include <memory>
 #include <new>
@@ -34,6 +35,9 @@ struct CpuSimtOptions {
   int threads = 0;        ///< OpenMP threads that run blocks; 0 = the OpenMP default.
   bool shuffle = false;   ///< Debug mode: shuffled thread order in each phase, poisoned shared storage.
   std::uint64_t seed = 0x243F6A8885A308D3ull;  ///< Seed of the shuffled orders (debug mode).
+  /// The cache the device reports (`CpuSimtDevice::cache_bytes`); 0 = the CPU's
+  /// last-level cache. Tests set it to take either side of a cache-size decision.
+  std::size_t cache_bytes = 0;
 };
 
 /// Bytes and copies a device made across the host/device boundary, as the device itself
@@ -80,6 +84,22 @@ inline void copy_streaming(T* to, const T* from, std::uint32_t count) {
   }
 #endif
   for (std::uint32_t q = 0; q < count; ++q) to[q] = from[q];
+}
+
+/// The CPU's last-level cache in bytes: the largest cache Linux lists for CPU 0 (sysfs
+/// `cache/index*/size`, e.g. "32768K"; glibc's sysconf value can be the sum over a whole
+/// socket), 32 MiB when there is none to read.
+inline std::size_t last_level_cache_bytes() {
+  std::size_t largest = 0;
+  for (int index = 0; index < 8; ++index) {
+    std::ifstream in("/sys/devices/system/cpu/cpu0/cache/index" + std::to_string(index) + "/size");
+    std::size_t value = 0;
+    char unit = 0;
+    if (!(in >> value)) continue;
+    if (in >> unit) value <<= unit == 'K' ? 10 : unit == 'M' ? 20 : unit == 'G' ? 30 : 0;
+    largest = value > largest ? value : largest;
+  }
+  return largest > 0 ? largest : std::size_t(32) << 20;
 }
 
 /// Orders this thread's streaming stores before what follows (they are weakly ordered).
@@ -240,7 +260,8 @@ class CpuSimtDevice {
   /// Alignment of every device allocation, as `cudaMalloc` gives.
   static constexpr std::size_t allocation_alignment = 256;
 
-  explicit CpuSimtDevice(CpuSimtOptions options = {}) : options_(options) {}
+  explicit CpuSimtDevice(CpuSimtOptions options = {}) : options_(options),
+        cache_bytes_(options.cache_bytes > 0 ? options.cache_bytes : detail::last_level_cache_bytes()) {}
 
   /// The options this device was made with.
   const CpuSimtOptions& options() const { return options_; }
@@ -343,6 +364,10 @@ class CpuSimtDevice {
   }
   /// Waits until every launch and copy has finished (launches are synchronous here).
   void synchronize() {}
+  /// Bytes of the last-level cache that the device's memory goes through (the CPU's L3):
+  /// algorithms whose data exceeds it write their output with streaming stores, which
+  /// would only push data that fits out of the cache (`CpuBlock::copy_streaming`).
+  std::size_t cache_bytes() const { return cache_bytes_; }
 
   /// Launch counts and times by label.
   const std::map<std::string, KernelStats>& kernel_stats() const { return stats_; }
@@ -353,7 +378,7 @@ class CpuSimtDevice {
   /// A large copy runs on every worker, as a GPU's copy engine runs beside the host: a
   /// one-thread memcpy would make the emulator's transfers, not its kernels, the cost.
   void copy(void* dst, const void* src, std::size_t bytes) {
-    constexpr std::size_t parallel_from = std::size_t(4) << 20;
+    constexpr std::size_t parallel_from = std::size_t(256) << 10;  // ~20 us of one core: a team wakes for less
     const int workers = worker_threads();
     if (bytes < parallel_from || workers < 2) {
       std::memcpy(dst, src, bytes);
@@ -370,6 +395,7 @@ class CpuSimtDevice {
   }
 
   CpuSimtOptions options_;
+  std::size_t cache_bytes_;
   std::map<std::string, KernelStats> stats_;
   DeviceCopyCounts copies_;
   std::uint64_t launch_counter_ = 0;

@@ -170,6 +170,7 @@ struct RadixDownsweepKernel {
   Key mask;
   const std::uint32_t* scanned;  ///< The exclusive scan of the upsweep's histogram.
   const std::uint16_t* thread_counts;  ///< The upsweep's per-thread digit counts.
+  bool streaming;  ///< Write the runs with streaming stores (the pass's data exceeds the device's cache).
 
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
@@ -249,19 +250,27 @@ struct RadixDownsweepKernel {
     });
     // Step 5: the sorted tile goes out, each digit's run to consecutive slots: thread t
     // copies the runs of its digits, each a plain copy loop (no digit extraction or slot
-    // lookup per item; 6-8 % faster on the CPU than one slot computed per item), with
-    // streaming stores: the sort does not read its output before the next launch, and on
-    // the CPU a cached store first reads the line it writes (5-8 % of the sort).
+    // lookup per item; 6-8 % faster on the CPU than one slot computed per item); with
+    // streaming stores when the pass's data exceeds the device's cache, whose cached stores
+    // would first read every line they write (5-8 % of a sort of 2^24 pairs), while a
+    // sort that fits the cache is faster with its output kept there.
     block.phase([&](std::uint32_t t) {
       Key* const out = keys_out;
       Value* const out_values = values_out;
       const bool with_values = values_in != nullptr;
+      const bool stream = streaming;
       for (std::uint32_t d = t * digits_per_thread; d < (t + 1) * digits_per_thread; ++d) {
         const std::uint32_t first = shared.digit_start[d];
         const std::uint32_t count = (d + 1 < radix_digits ? shared.digit_start[d + 1] : tile_count) - first;
         const std::uint32_t slot = shared.slot_base[d] + first;  // the run's first output slot
-        block.copy_streaming(out + slot, shared.staged_keys + first, count);
-        if (with_values) block.copy_streaming(out_values + slot, shared.staged_values + first, count);
+        if (stream) {
+          block.copy_streaming(out + slot, shared.staged_keys + first, count);
+          if (with_values) block.copy_streaming(out_values + slot, shared.staged_values + first, count);
+        } else {
+          for (std::uint32_t q = 0; q < count; ++q) out[slot + q] = shared.staged_keys[first + q];
+          if (with_values)
+            for (std::uint32_t q = 0; q < count; ++q) out_values[slot + q] = shared.staged_values[first + q];
+        }
       }
     });
   }
@@ -330,6 +339,7 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   std::uint32_t* trivial = carver.template take<std::uint32_t>(1);
   void* scan_temp = carver.rest();
 
+  const bool streaming = 2 * n * (sizeof(Key) + (with_values ? sizeof(Value) : 0)) > device.cache_bytes();
   Key* keys_src = keys;
   Value* values_src = with_values ? values : nullptr;
   Key* keys_dst = keys_alt;
@@ -348,7 +358,7 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
     if (skip != 0) continue;
     device.launch("radix_sort.downsweep", tiles,
                   RadixDownsweepKernel<Key, Value>{keys_src, values_src, keys_dst, values_dst, n, std::uint32_t(shift),
-                                                   mask, histogram, thread_counts});
+                                                   mask, histogram, thread_counts, streaming});
     Key* k = keys_src;
     keys_src = keys_dst;
     keys_dst = k;

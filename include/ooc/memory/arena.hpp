@@ -87,6 +87,8 @@ class CountedDevice {
   }
   /// Waits for the device.
   void synchronize() { device_.synchronize(); }
+  /// The device's cache bytes (`Device::cache_bytes`).
+  std::size_t cache_bytes() const { return device_.cache_bytes(); }
 
  private:
   Device& device_;
