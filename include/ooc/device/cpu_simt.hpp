@@ -378,7 +378,7 @@ class CpuSimtDevice {
   /// A large copy runs on every worker, as a GPU's copy engine runs beside the host: a
   /// one-thread memcpy would make the emulator's transfers, not its kernels, the cost.
   void copy(void* dst, const void* src, std::size_t bytes) {
-    constexpr std::size_t parallel_from = std::size_t(256) << 10;  // ~20 us of one core: a team wakes for less
+    constexpr std::size_t parallel_from = std::size_t(4) << 20;
     const int workers = worker_threads();
     if (bytes < parallel_from || workers < 2) {
       std::memcpy(dst, src, bytes);
