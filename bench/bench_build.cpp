@@ -125,7 +125,8 @@ void BM_ooc_build(benchmark::State& state) {
 
 // The in-core build with binned-SAH treelets of range(1) bins an axis (0: radix treelets)
 // and a large-root threshold of 2^range(2) triangles (2^30: the whole scene one treelet),
-// leaf size 1; range(3) = 1 rebuilds the top by SAH over the treelets (top_sah.hpp).
+// leaf size 1; range(3) = 1 rebuilds the top by SAH over the treelets (top_sah.hpp); nodes of
+// fewer than range(4) triangles split by the radix rule (0: SAH down to the leaves).
 void BM_ooc_build_sah(benchmark::State& state) {
   using Device = ooc::CpuSimtDevice;
   const std::int64_t millions = state.range(0);
@@ -135,6 +136,7 @@ void BM_ooc_build_sah(benchmark::State& state) {
   config.treelet_sah_bins = std::uint32_t(state.range(1));
   config.large_root_threshold = std::uint64_t(1) << state.range(2);
   config.top_sah = state.range(3) != 0;
+  config.treelet_radix_below = std::uint32_t(state.range(4));
   Device device;
   // Stage 3 takes about 240 arena bytes a triangle of its largest root with the step.
   ooc::DeviceArena<Device> arena(device, std::max<std::uint64_t>(8 * scene.bytes(), 320 * n));
@@ -202,9 +204,11 @@ BENCHMARK(BM_ooc_build)
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_ooc_build_sah)
-    ->ArgNames({"Mtris", "bins", "threshold_log2", "top_sah"})
-    ->ArgsProduct({{1, 4}, {16, 32}, {14, 20, 30}, {0}})
-    ->ArgsProduct({{1, 4}, {0, 8, 16}, {14}, {1}})
+    ->ArgNames({"Mtris", "bins", "threshold_log2", "top_sah", "radix_below"})
+    ->ArgsProduct({{1, 4}, {16, 32}, {14, 20, 30}, {0}, {0}})
+    ->ArgsProduct({{1, 4}, {0, 8, 16}, {14}, {1}, {0}})
+    ->ArgsProduct({{1, 4}, {8, 16}, {14, 16}, {1}, {16, 64, 256, 1024}})
+    ->ArgsProduct({{4}, {8}, {14}, {1}, {2048, 4096, 1 << 20}})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime();
 BENCHMARK(BM_reference_hierarchy)->ArgName("Mtris")->Arg(1)->Arg(4)->Unit(benchmark::kMillisecond)->UseRealTime();

@@ -153,7 +153,7 @@ int main(int argc, char** argv) {
   app.add_flag("--top-sah", config.top_sah,
                "rebuild the nodes above the treelets by SAH over the treelets (the Morton top of stages 1-2 "
                "otherwise)");
-  app.add_option("--treelet-sah", config.treelet_sah_bins,
+  CLI::Option* treelet_sah = app.add_option("--treelet-sah", config.treelet_sah_bins,
                  "build each treelet by binned SAH with this many bins an axis (2 to 64; 0 = the paper's radix "
                  "treelets)")
       ->capture_default_str()
@@ -165,6 +165,12 @@ int main(int argc, char** argv) {
                        : "0 or 2 to " + std::to_string(ooc::treelet_sah_max_bins) + " bins, not " + text;
           },
           "0|2..64"));
+  app.add_option("--treelet-radix-below", config.treelet_radix_below,
+                 "with --treelet-sah: split treelet nodes of fewer triangles by the radix rule (0 = SAH down to the "
+                 "leaves; 1024: most of the SAH for a third of its time)")
+      ->capture_default_str()
+      ->check(CLI::Range(std::uint32_t(0), std::uint32_t(1) << 30))
+      ->needs(treelet_sah);
   app.add_option("--threads", threads, "OpenMP threads (0 = default)")->check(CLI::NonNegativeNumber);
   app.add_option("--stats", stats_path, "write the run's figures as JSON to this file");
   app.add_option("--write-cache", cache_path, "write the scene to this cache file and run from it");
@@ -249,7 +255,10 @@ int main(int argc, char** argv) {
               ooc::format_bytes(arena_bytes).c_str(), page, config.root_bits, config.leaf_size,
               (std::string(config.treelet_sah_bins == 0
                                 ? ""
-                                : ", SAH treelets of " + std::to_string(config.treelet_sah_bins) + " bins") +
+                                : ", SAH treelets of " + std::to_string(config.treelet_sah_bins) + " bins" +
+                                      (config.treelet_radix_below == 0
+                                           ? std::string()
+                                           : ", radix below " + std::to_string(config.treelet_radix_below))) +
                (config.top_sah ? ", SAH top" : ""))
                   .c_str());
   if (n > 0xFFFFFFFFull || scene.vertex_count() > 0xFFFFFFFFull) {
@@ -461,6 +470,7 @@ int main(int argc, char** argv) {
                         {"morton_bits_per_axis", config.morton_bits_per_axis},
                         {"large_root_threshold", build.threshold},
                         {"treelet_sah_bins", config.treelet_sah_bins},
+                        {"treelet_radix_below", config.treelet_radix_below},
                         {"top_sah", config.top_sah},
                         {"nodes", tree.nodes.size()},
                         {"top_nodes", build.top_nodes},

@@ -31,7 +31,8 @@ struct SahOracle {
 };
 
 // The reference radix tree, its treelets rebuilt by SAH, laid out.
-SahOracle sah_oracle(const ooc::Scene& scene, std::uint32_t leaf, std::uint64_t threshold, std::uint32_t bins) {
+SahOracle sah_oracle(const ooc::Scene& scene, std::uint32_t leaf, std::uint64_t threshold, std::uint32_t bins,
+                     std::uint32_t radix_below = 0) {
   const ooc::ReferenceInput in = ooc::prepare_reference_input(scene.view());
   ooc::ReferenceBuildConfig config;
   config.leaf_size = leaf;
@@ -39,7 +40,7 @@ SahOracle sah_oracle(const ooc::Scene& scene, std::uint32_t leaf, std::uint64_t 
   const std::vector<std::uint32_t> ids(in.triangles.begin(), in.triangles.end());
   SahOracle o;
   o.radix_sah = ooc::sah_cost(radix);
-  o.rebuilt = ooc::rebuild_treelets_sah(radix, scene.view(), ids.data(), threshold, bins);
+  o.rebuilt = ooc::rebuild_treelets_sah(radix, scene.view(), ids.data(), threshold, bins, in.codes.data(), radix_below);
   o.layout = ooc::layout_hlbvh(o.rebuilt.tree, scene.view(), o.rebuilt.triangle_ids.data(), threshold);
   return o;
 }
@@ -148,6 +149,51 @@ TEST_CASE("SAH treelets: a treelet that SAH would peel one triangle a level stay
   CHECK(deepest > 80);  // SAH did peel: the bound, not a balanced split, ended it
 }
 
+TEST_CASE("SAH treelets over radix levels: equal the host reference; all radix levels give the radix treelets") {
+  const ooc::Scene scene = bunny();
+  Device device = ooc_test::make_device();
+  ooc::HlbvhBuildConfig radix_config;
+  radix_config.page_elements = 4096;
+  const ooc::Hlbvh radix = build(device, scene, 64ull << 20, radix_config);
+  const double radix_sah = ooc::sah_cost(ooc::hlbvh_canonical_tree(radix));
+  double sah_everywhere = 0.0;
+  struct Case {
+    std::uint32_t bins, leaf, radix_below;
+    std::uint64_t arena;
+  };
+  // Below 3: every node SAH (count >= 2); 4097: every treelet node radix.
+  const Case cases[] = {{16, 1, 0, 64ull << 20},  {16, 1, 2, 64ull << 20},  {16, 1, 64, 64ull << 20},
+                        {8, 4, 256, 3ull << 20},  {2, 1, 5, 4ull << 20},    {16, 1, 4097, 64ull << 20},
+                        {16, 4, 4097, 64ull << 20}};
+  for (const Case& c : cases) {
+    CAPTURE(c.bins);
+    CAPTURE(c.leaf);
+    CAPTURE(c.radix_below);
+    CAPTURE(c.arena);
+    const SahOracle o = sah_oracle(scene, c.leaf, 4096, c.bins, c.radix_below);
+    ooc::HlbvhBuildConfig config = radix_config;
+    config.treelet_sah_bins = c.bins;
+    config.treelet_radix_below = c.radix_below;
+    config.leaf_size = c.leaf;
+    const ooc::Hlbvh h = build(device, scene, c.arena, config);
+    CHECK(layout_difference(h, o.layout) == "");
+    CHECK(ooc_test::hlbvh_invalidity(h, scene, c.leaf) == "");
+    const double sah = ooc::sah_cost(ooc::hlbvh_canonical_tree(h));
+    if (c.radix_below > 4096) {
+      // No node of a treelet is big enough for SAH: the paper's radix treelets, word for word.
+      ooc::HlbvhBuildConfig same = radix_config;
+      same.leaf_size = c.leaf;
+      CHECK(layout_difference(h, c.leaf == 1 ? radix : build(device, scene, 64ull << 20, same)) == "");
+      continue;
+    }
+    if (c.leaf != 1) continue;
+    CHECK(sah < radix_sah);
+    if (c.radix_below > 2) continue;
+    if (sah_everywhere == 0.0) sah_everywhere = sah;
+    CHECK(sah == sah_everywhere);  // no node below 2 splits: 0 and 2 are one setting
+  }
+}
+
 TEST_CASE("SAH treelets: bit-identical on every device, thread count, arena and request order") {
   const ooc::Scene scene = bunny();
   ooc::HlbvhBuildConfig config;
@@ -156,6 +202,9 @@ TEST_CASE("SAH treelets: bit-identical on every device, thread count, arena and 
   config.leaf_size = 4;
   Device first = ooc_test::make_device();
   const ooc::Hlbvh expected = build(first, scene, 64ull << 20, config);
+  ooc::HlbvhBuildConfig hybrid = config;
+  hybrid.treelet_radix_below = 32;
+  const ooc::Hlbvh expected_hybrid = build(first, scene, 64ull << 20, hybrid);
   for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
     Device device(options);
     for (bool shuffle : {false, true}) {
@@ -165,6 +214,8 @@ TEST_CASE("SAH treelets: bit-identical on every device, thread count, arena and 
       ooc::HlbvhBuildConfig c = config;
       c.paging.shuffle_requests = shuffle;
       CHECK(layout_difference(build(device, scene, shuffle ? 3ull << 20 : 48ull << 20, c), expected) == "");
+      c.treelet_radix_below = 32;
+      CHECK(layout_difference(build(device, scene, shuffle ? 3ull << 20 : 48ull << 20, c), expected_hybrid) == "");
     }
   }
 }
@@ -182,6 +233,14 @@ TEST_CASE("SAH treelets: the arena minimum counts the step's bytes; bad bin coun
         [&](std::uint64_t bytes) { build(device, scene, bytes, config); }, 1 << 20, 16ull << 20, 64 << 10);
   }
   CHECK(sah_least >= radix_least);
+  config.treelet_sah_bins = 16;
+  config.treelet_radix_below = 32;  // uploads the codes as well
+  const std::uint64_t hybrid_least = ooc_test::least_arena_bytes(
+      [&](std::uint64_t bytes) { build(device, scene, bytes, config); }, 1 << 20, 16ull << 20, 64 << 10);
+  CHECK(hybrid_least >= sah_least);
+  CHECK(layout_difference(build(device, scene, hybrid_least, config),
+                          sah_oracle(scene, 1, 4096, 16, 32).layout) == "");
+  config.treelet_radix_below = 0;
   config.treelet_sah_bins = 16;
   try {  // below the least, the error names what it needs
     build(device, scene, sah_least - (128 << 10), config);

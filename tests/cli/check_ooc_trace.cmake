@@ -71,6 +71,18 @@ build_field(${WORK_DIR}/sah.json treelet_sah_bins sah_bins)
 if(NOT sah_bins EQUAL 16)
   message(FATAL_ERROR "SAH treelets: bins ${sah_bins}")
 endif()
+# SAH treelets over radix levels (--treelet-radix-below): the same for any arena and
+# thread count, valid, and a tree of their own.
+run(0 ${MODEL} --build-only --arena 3MiB --page 1024 --treelet-sah 16 --treelet-radix-below 64 --leaf 4 --stats ${WORK_DIR}/hybrid.json)
+run(0 ${MODEL} --build-only --arena 64MiB --page 1024 --treelet-sah 16 --treelet-radix-below 64 --leaf 4 --threads 1 --stats ${WORK_DIR}/hybrid2.json)
+check_same_valid_tree("SAH over radix treelets" ${WORK_DIR}/hybrid.json ${WORK_DIR}/hybrid2.json)
+build_field(${WORK_DIR}/hybrid.json treelet_radix_below radix_below)
+build_field(${WORK_DIR}/hybrid.json tree_checksum hybrid_checksum)
+build_field(${WORK_DIR}/sah.json tree_checksum sah_checksum)
+if(NOT radix_below EQUAL 64 OR hybrid_checksum STREQUAL sah_checksum)
+  message(FATAL_ERROR "SAH over radix treelets: radix below ${radix_below}, checksum ${hybrid_checksum}")
+endif()
+run(2 ${MODEL} --build-only --treelet-radix-below 64)  # needs --treelet-sah
 # The SAH top (--top-sah) over the same SAH treelets: the same for any arena and thread
 # count, valid, and cheaper than the Morton top.
 run(0 ${MODEL} --build-only --arena 3MiB --page 1024 --treelet-sah 16 --leaf 4 --top-sah --stats ${WORK_DIR}/top.json)

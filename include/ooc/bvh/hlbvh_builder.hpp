@@ -71,6 +71,11 @@ struct HlbvhBuildConfig {
   /// paper's radix treelets; 2 to `treelet_sah_max_bins` builds each treelet by binned
   /// SAH with that many bins an axis, reordering the triangles inside the large root.
   std::uint32_t treelet_sah_bins = 0;
+  /// With the SAH step: nodes of fewer triangles split by the radix rule over their Morton
+  /// codes instead of by SAH (0: SAH down to the leaves). Binning costs a pass over a
+  /// node's triangles a level, the radix rule a binary search; Morton splits of small
+  /// nodes cost little SAH (docs/TRADEOFFS.md measures the trade).
+  std::uint32_t treelet_radix_below = 0;
   /// The top-level quality step (issue 8, top_sah.hpp): false keeps stages 1–2's Morton
   /// top; true rebuilds the nodes above the large roots by SAH over the treelets, in place
   /// of the top refit (host work of the order of the large roots, nothing through the arena).
@@ -123,13 +128,13 @@ inline double seconds_since(std::chrono::steady_clock::time_point start) {
 }
 
 /// Free arena bytes a stage-3 round of M triangles in R roots takes, pools beside; `sah`
-/// for the SAH step's treelets.
+/// for the SAH step's treelets, `codes` when 3b uploads the round's Morton codes (the
+/// radix treelets, and the SAH step's radix levels).
 template <class Device>
-std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r, bool sah) {
+std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r, bool sah, bool codes) {
   // 3a's temporaries are gone when 3b allocates: the peak is the larger of the two.
   const std::uint64_t emission =
-      sah ? emission_round_bytes<Device>(m, r, false) + treelet_sah_round_bytes<Device>(m)
-          : emission_round_bytes<Device>(m, r);
+      emission_round_bytes<Device>(m, r, codes) + (sah ? treelet_sah_round_bytes<Device>(m, codes) : 0);
   return std::max(geometry_round_bytes<Device>(m, r), geometry_kept_bytes<Device>(m, r) + emission) +
          4 * DeviceArena<Device>::alignment;
 }
@@ -137,11 +142,13 @@ std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r, bool sah) {
 }  // namespace detail
 
 /// Least free arena bytes stage 3 needs when its largest large root has `largest`
-/// triangles (`sah`: with the SAH step).
+/// triangles (`sah`: with the SAH step; `codes`: 3b uploads the Morton codes, see
+/// `detail::stage3_round_bytes`).
 template <class Device>
 std::uint64_t stage3_min_arena_bytes(const GeometrySources& src, std::uint64_t largest, std::uint32_t page_elements,
-                                     bool sah = false) {
-  return detail::stage3_round_bytes<Device>(largest, 1, sah) + geometry_pools_bytes<Device>(src, 0, page_elements);
+                                     bool sah = false, bool codes = true) {
+  return detail::stage3_round_bytes<Device>(largest, 1, sah, codes) +
+         geometry_pools_bytes<Device>(src, 0, page_elements);
 }
 
 /// Builds the HLBVH of `scene` through `arena` (see the file comment). Everything taken
@@ -165,6 +172,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     throw std::invalid_argument("ooc: build: " + std::to_string(sah_bins) + " SAH bins; 0 (off) or 2 to " +
                                 std::to_string(treelet_sah_max_bins));
   const bool sah = sah_bins != 0;
+  const bool round_codes = !sah || config.treelet_radix_below > 0;
   const std::uint32_t p = config.page_elements;
   if (p == 0 || (p & (p - 1)) != 0)
     throw std::invalid_argument("ooc: build: page size " + std::to_string(p) + " is not a power of two");
@@ -328,7 +336,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
   h.treelets.resize(k_roots);
   {
     const std::uint64_t free = arena.free_bytes();
-    const std::uint64_t least = stage3_min_arena_bytes<Device>(src, largest, p, sah);
+    const std::uint64_t least = stage3_min_arena_bytes<Device>(src, largest, p, sah, round_codes);
     if (least > free)
       throw BuildArenaTooSmall("ooc: stage 3 needs " + std::to_string(least) + " free arena bytes (" +
                                    format_bytes(least) + ") for its largest large root of " +
@@ -350,7 +358,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     for (std::uint64_t r0 = 0; r0 < k_roots;) {
       // The round: as many roots as fit (at least one: `least` showed it does).
       std::uint64_t r1 = r0 + 1, m = root_count[r0];
-      while (r1 < k_roots && detail::stage3_round_bytes<Device>(m + root_count[r1], r1 + 1 - r0, sah) <= room)
+      while (r1 < k_roots && detail::stage3_round_bytes<Device>(m + root_count[r1], r1 + 1 - r0, sah, round_codes) <= room)
         m += root_count[r1++];
       const std::uint64_t r = r1 - r0;
       ++stats.stage3_rounds;
@@ -373,14 +381,24 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       auto links = scope.template allocate<NodeLink>(2 * m, "stage3b.links");
       auto levels = scope.template allocate<std::uint32_t>(r * treelet_level_words, "stage3b.levels");
       auto counts = scope.template allocate<std::uint32_t>(r, "stage3b.node_count");
+      DeviceSpan<std::uint64_t> round_codes_span{};
+      if (round_codes) {
+        round_codes_span = scope.template allocate<std::uint64_t>(m, "stage3b.codes");
+        arena.upload(round_codes_span, 0, codes.data() + first_r[0], m, "stage3b.codes");
+      }
       if (sah) {
         auto boxes = scope.template allocate<Aabb>(m, "stage3b.sah_boxes");
+        auto side_boxes = scope.template allocate<Aabb>(m, "stage3b.sah_side_boxes");
         auto order = scope.template allocate<std::uint32_t>(m, "stage3b.sah_order");
         auto scratch = scope.template allocate<std::uint32_t>(3 * m, "stage3b.sah_scratch");
-        arena.device().launch("stage3b.sah", r,
-                              SahTreeletsKernel{g.first_slot.data, g.local_indices.data, g.local_vertices.data,
-                                                g.vertex_base.data, boxes.data, order.data, scratch.data, ranges.data,
-                                                links.data, levels.data, counts.data, config.leaf_size, sah_bins});
+        DeviceSpan<std::uint64_t> side_codes{};
+        if (round_codes) side_codes = scope.template allocate<std::uint64_t>(m, "stage3b.sah_side_codes");
+        arena.device().launch(
+            "stage3b.sah", r,
+            SahTreeletsKernel{g.first_slot.data, g.local_indices.data, g.local_vertices.data, g.vertex_base.data,
+                              boxes.data, side_boxes.data, order.data, scratch.data, ranges.data, links.data,
+                              levels.data, counts.data, config.leaf_size, sah_bins, config.treelet_radix_below,
+                              round_codes_span.data, side_codes.data});
         // The triangles' new order inside each root, applied to the host's map. (Stage
         // 3a's resident pages of that map keep the old order of this round's positions;
         // later rounds never read them.)
@@ -394,10 +412,8 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
             h.triangle_ids[first_r[0] + q] = round_ids[s0 + round_order[q]];
         }
       } else {
-        auto round_codes = scope.template allocate<std::uint64_t>(m, "stage3b.codes");
-        arena.upload(round_codes, 0, codes.data() + first_r[0], m, "stage3b.codes");
         arena.device().launch("stage3b.emit", r,
-                              EmitTreeletsKernel{round_codes.data, g.first_slot.data, ranges.data, links.data,
+                              EmitTreeletsKernel{round_codes_span.data, g.first_slot.data, ranges.data, links.data,
                                                  levels.data, counts.data, config.leaf_size});
       }
       node_count.resize(r);

@@ -23,6 +23,14 @@
 /// exact in its order, so the tree does not depend on threads or schedule; the reference
 /// (treelet_sah_reference.hpp) rebuilds the same tree recursively on the host.
 ///
+/// With `radix_below` > 0 a node of fewer triangles splits by the radix rule instead
+/// (`detail::treelet_split` over its Morton codes, a leaf at `leaf_size`): the stable
+/// partitions keep each node's triangles in Morton order, so below the SAH levels the
+/// treelet is the radix tree of each SAH node's triangles. Binning costs a pass over a
+/// node's triangles a level, the radix split a binary search, so this trades the SAH of
+/// the small nodes, where Morton splits are close to it, for most of the step's time
+/// (docs/TRADEOFFS.md measures both).
+///
 /// The kernel leaves the permutation in `order` (local triangle at each position) and
 /// rewrites the local indices in that order, so the refit (RefitTreeletsKernel) and the
 /// segment layout are those of the radix treelets.
@@ -148,6 +156,11 @@ OOC_HD inline bool leaf_is_cheaper(std::uint64_t count, std::uint32_t leaf_size,
 /// Kernel: block r emits the binned-SAH treelet of root r of the round (see the file
 /// comment) into its room, in the format of EmitTreeletsKernel (ranges, links, level
 /// table, node count), and permutes the root's local indices into the treelet's order.
+///
+/// Everything a split reads lies by position, moved with the permutation: each
+/// triangle's box, its local index and (with radix levels) its code. A level's passes so
+/// read their nodes' ranges in order rather than gather through the permutation, and a
+/// radix split searches the codes as EmitTreeletsKernel does.
 struct SahTreeletsKernel {
   static constexpr std::uint32_t block_threads = 64;  ///< Threads per block.
   static constexpr std::uint32_t items = 2;           ///< Nodes a thread per scan.
@@ -159,34 +172,54 @@ struct SahTreeletsKernel {
   std::uint32_t* local_indices;     ///< 3 a slot (stage 3a); out: in the treelet's order.
   const Vec3f* local_vertices;      ///< The round's vertices (stage 3a).
   const std::uint32_t* vertex_base;  ///< R + 1: root r's first vertex.
-  Aabb* boxes;                      ///< Scratch, a slot: each local triangle's box.
+  Aabb* boxes;                      ///< Scratch, a slot: the box of the triangle at each position.
+  Aabb* side_boxes;                 ///< Scratch, a slot: a partition's right side.
   std::uint32_t* order;             ///< Out, a slot: the local triangle at each position of its root.
-  std::uint32_t* scratch;           ///< Scratch, 3 a slot: partitions, then the index permutation.
+  std::uint32_t* scratch;           ///< Scratch, 3 a slot: a partition's right side, then the index permutation.
   NodeLink* ranges;                 ///< Room: per node its (first position, count).
   NodeLink* links;                  ///< Room: the nodes' links.
   std::uint32_t* level_table;       ///< Out: `treelet_level_words` a root.
   std::uint32_t* node_count;        ///< Out: nodes of each treelet.
   std::uint32_t leaf_size;          ///< Most triangles a leaf.
   std::uint32_t bins;               ///< Bins an axis, 2 to `treelet_sah_max_bins`.
+  /// Nodes of fewer triangles split by the radix rule over `codes` (0: none do).
+  std::uint32_t radix_below;
+  /// A slot: the Morton code at each position, moved with the permutation (with radix
+  /// levels only; the round's codes, in place). Inside a node the positions keep the
+  /// order of the local triangles (every partition above it was stable), so its codes are
+  /// sorted, as the radix rule needs.
+  std::uint64_t* codes;
+  std::uint64_t* side_codes;  ///< Scratch, a slot: a partition's right side (with radix levels).
 
-  /// Splits node [first, first + count) of root positions `pos` (count >= 2) at depth
-  /// `depth`: returns the count of its left child after partitioning `pos`, or 0 when the
-  /// node stays a leaf.
-  OOC_HD std::uint32_t split_node(std::uint32_t* pos, std::uint32_t* tmp, const Aabb* box_of, std::uint32_t first,
-                                  std::uint32_t count, std::uint32_t depth) const {
+  /// A root's arrays by position (see the members of the same names).
+  struct RootView {
+    Aabb* boxes;
+    Aabb* side_boxes;
+    std::uint32_t* order;
+    std::uint32_t* side_order;
+    std::uint64_t* codes;
+    std::uint64_t* side_codes;
+  };
+
+  /// Splits node [first, first + count) of a root's positions (count >= 2) at depth
+  /// `depth`: returns the count of its left child after partitioning the positions, or 0
+  /// when the node stays a leaf.
+  OOC_HD std::uint32_t split_node(const RootView& v, std::uint32_t first, std::uint32_t count,
+                                  std::uint32_t depth) const {
     if (sah::must_halve(depth, count)) return count <= leaf_size ? 0u : count / 2;
+    if (count < radix_below)
+      return count <= leaf_size ? 0u : std::uint32_t(detail::treelet_split(v.codes, first, count)) - first;
     const std::uint32_t bins = sah::bins_for(this->bins, count);
-    sah::Extent node = sah::Extent::empty();
-    double clo[3] = {0, 0, 0}, chi[3] = {0, 0, 0};
-    for (std::uint32_t p = first; p < first + count; ++p) {
-      const Aabb& b = box_of[pos[p]];
-      node.grow(b);
+    const Aabb* box = v.boxes + first;
+    // The centroid bounds; the node's box is the union of its bins along any axis.
+    double clo[3], chi[3];
+    for (int a = 0; a < 3; ++a) clo[a] = chi[a] = sah::centroid2(box[0], a);
+    for (std::uint32_t i = 1; i < count; ++i)
       for (int a = 0; a < 3; ++a) {
-        const double c = sah::centroid2(b, a);
-        if (p == first || c < clo[a]) clo[a] = c;
-        if (p == first || c > chi[a]) chi[a] = c;
+        const double c = sah::centroid2(box[i], a);
+        clo[a] = c < clo[a] ? c : clo[a];
+        chi[a] = c > chi[a] ? c : chi[a];
       }
-    }
     sah::AxisBins axis[3];
     for (int a = 0; a < 3; ++a) axis[a] = sah::axis_bins(clo[a], chi[a], bins);
     sah::Extent bin_box[3][treelet_sah_max_bins];
@@ -196,8 +229,8 @@ struct SahTreeletsKernel {
         bin_box[a][k] = sah::Extent::empty();
         bin_count[a][k] = 0;
       }
-    for (std::uint32_t p = first; p < first + count; ++p) {
-      const Aabb& b = box_of[pos[p]];
+    for (std::uint32_t i = 0; i < count; ++i) {
+      const Aabb& b = box[i];
       for (int a = 0; a < 3; ++a) {
         if (axis[a].scale == 0.0) continue;
         const std::uint32_t k = sah::bin_of(sah::centroid2(b, a), axis[a], bins);
@@ -206,7 +239,7 @@ struct SahTreeletsKernel {
       }
     }
     // Sweep: the right sides' areas from the last bin down, then the left sides up.
-    double best = 0.0;
+    double best = 0.0, node_area = 0.0;
     int best_axis = -1;
     std::uint32_t best_bin = 0;
     for (int a = 0; a < 3; ++a) {
@@ -234,19 +267,37 @@ struct SahTreeletsKernel {
           best_bin = k;
         }
       }
+      if (node_area == 0.0) {  // every triangle lies in one of this axis's bins
+        left.grow(bin_box[a][bins - 1]);
+        node_area = left.half_area();
+      }
     }
     if (best_axis < 0) return count <= leaf_size ? 0u : count / 2;
-    if (sah::leaf_is_cheaper(count, leaf_size, node.half_area(), best)) return 0u;
-    // Stable partition: the left side in place, the right side through `tmp`.
+    if (sah::leaf_is_cheaper(count, leaf_size, node_area, best)) return 0u;
+    // Stable partition: the left side in place, the right side through the side arrays.
+    const bool with_codes = radix_below > 0;
     std::uint32_t left = first, right = 0;
     for (std::uint32_t p = first; p < first + count; ++p) {
-      const std::uint32_t tri = pos[p];
-      if (sah::bin_of(sah::centroid2(box_of[tri], best_axis), axis[best_axis], bins) < best_bin)
-        pos[left++] = tri;
-      else
-        tmp[right++] = tri;
+      const Aabb b = v.boxes[p];
+      const std::uint32_t tri = v.order[p];
+      const std::uint64_t code = with_codes ? v.codes[p] : 0;
+      if (sah::bin_of(sah::centroid2(b, best_axis), axis[best_axis], bins) < best_bin) {
+        v.boxes[left] = b;
+        v.order[left] = tri;
+        if (with_codes) v.codes[left] = code;
+        ++left;
+      } else {
+        v.side_boxes[right] = b;
+        v.side_order[right] = tri;
+        if (with_codes) v.side_codes[right] = code;
+        ++right;
+      }
     }
-    for (std::uint32_t k = 0; k < right; ++k) pos[left + k] = tmp[k];
+    for (std::uint32_t k = 0; k < right; ++k) {
+      v.boxes[left + k] = v.side_boxes[k];
+      v.order[left + k] = v.side_order[k];
+      if (with_codes) v.codes[left + k] = v.side_codes[k];
+    }
     return left - first;
   }
 
@@ -258,28 +309,34 @@ struct SahTreeletsKernel {
     const std::uint32_t count = place.count;
     std::uint32_t* indices = local_indices + 3 * slot0;
     const Vec3f* vertices = local_vertices + vertex_base[r];
-    Aabb* box_of = boxes + slot0;
-    std::uint32_t* pos = order + slot0;
-    std::uint32_t* tmp = scratch + 3 * slot0;
+    const bool with_codes = radix_below > 0;
+    // A node's right side is at most its count: the side arrays of a root share its slots.
+    const RootView v{boxes + slot0,
+                     side_boxes + slot0,
+                     order + slot0,
+                     scratch + 3 * slot0,
+                     with_codes ? codes + slot0 : nullptr,
+                     with_codes ? side_codes + slot0 : nullptr};
 
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t i = t; i < count; i += block_threads) {
         Aabb b = Aabb::empty();
         for (std::uint32_t c = 0; c < 3; ++c) b.grow(vertices[indices[3 * i + c]]);
-        box_of[i] = b;
-        pos[i] = i;
+        v.boxes[i] = b;
+        v.order[i] = i;
       }
     });
     // A thread owns its nodes' positions while it partitions them.
-    emit_treelet_levels<block_threads, items>(
-        block, shared.scan, count, ranges + room, links + room, level_table + r * treelet_level_words,
-        node_count + r, [&](NodeLink node, std::uint32_t depth) {
-          return split_node(pos, tmp, box_of, node.index, node.count, depth);
-        });
+    emit_treelet_levels<block_threads, items>(block, shared.scan, count, ranges + room, links + room,
+                                              level_table + r * treelet_level_words, node_count + r,
+                                              [&](NodeLink node, std::uint32_t depth) {
+                                                return split_node(v, node.index, node.count, depth);
+                                              });
     // The local indices in the treelet's order.
+    std::uint32_t* tmp = scratch + 3 * slot0;
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t p = t; p < count; p += block_threads)
-        for (std::uint32_t c = 0; c < 3; ++c) tmp[3 * p + c] = indices[3 * pos[p] + c];
+        for (std::uint32_t c = 0; c < 3; ++c) tmp[3 * p + c] = indices[3 * v.order[p] + c];
     });
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t w = t; w < 3 * count; w += block_threads) indices[w] = tmp[w];
@@ -287,13 +344,14 @@ struct SahTreeletsKernel {
   }
 };
 
-/// Arena bytes the SAH step adds to a stage-3b round of M triangles: boxes, the order
-/// and the scratch.
+/// Arena bytes the SAH step adds to a stage-3b round of M triangles: the boxes and their
+/// side array, the order, the scratch, and with radix levels (`codes`) the codes' side
+/// array (the codes themselves are the round's, `emission_round_bytes`).
 template <class Device>
-std::uint64_t treelet_sah_round_bytes(std::uint64_t m) {
+std::uint64_t treelet_sah_round_bytes(std::uint64_t m, bool codes) {
   using Arena = DeviceArena<Device>;
-  return Arena::template footprint<Aabb>(m) + Arena::template footprint<std::uint32_t>(m) +
-         Arena::template footprint<std::uint32_t>(3 * m);
+  return 2 * Arena::template footprint<Aabb>(m) + Arena::template footprint<std::uint32_t>(m) +
+         Arena::template footprint<std::uint32_t>(3 * m) + (codes ? Arena::template footprint<std::uint64_t>(m) : 0);
 }
 
 }  // namespace ooc

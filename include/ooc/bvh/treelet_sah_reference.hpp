@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "ooc/bvh/hlbvh_reference.hpp"
+#include "ooc/bvh/reference_builder.hpp"
 #include "ooc/bvh/tree.hpp"
 #include "ooc/bvh/treelet_sah.hpp"
 #include "ooc/scene/scene.hpp"
@@ -31,14 +32,19 @@ struct SahTreeletTree {
 /// Rebuilds every large root of `tree` (a node of at most `threshold` primitives whose
 /// parent has more; see `effective_large_root_threshold`) by binned SAH with `bins` bins an
 /// axis and leaves of at most `tree.leaf_size` triangles, over the scene `view` whose
-/// triangle at sorted position i is `triangle_ids[i]`. Throws std::invalid_argument on a
-/// bin count outside [2, treelet_sah_max_bins].
+/// triangle at sorted position i is `triangle_ids[i]`. With `radix_below` > 0 nodes of
+/// fewer triangles split by the radix rule over `codes` (the Morton code at each sorted
+/// position; `HlbvhBuildConfig::treelet_radix_below`). Throws std::invalid_argument on a
+/// bin count outside [2, treelet_sah_max_bins] or radix levels without codes.
 inline SahTreeletTree rebuild_treelets_sah(const BvhTree& tree, const TriangleView& view,
                                            const std::uint32_t* triangle_ids, std::uint64_t threshold,
-                                           std::uint32_t bins) {
+                                           std::uint32_t bins, const std::uint64_t* codes = nullptr,
+                                           std::uint32_t radix_below = 0) {
   if (bins < 2 || bins > treelet_sah_max_bins)
     throw std::invalid_argument("ooc: SAH treelets: " + std::to_string(bins) + " bins; 2 to " +
                                 std::to_string(treelet_sah_max_bins) + " are allowed");
+  if (radix_below > 0 && codes == nullptr)
+    throw std::invalid_argument("ooc: SAH treelets: radix levels need the Morton codes");
   SahTreeletTree out;
   out.triangle_ids.assign(triangle_ids, triangle_ids + tree.primitive_count);
   out.tree.primitive_count = tree.primitive_count;
@@ -49,13 +55,19 @@ inline SahTreeletTree rebuild_treelets_sah(const BvhTree& tree, const TriangleVi
   std::vector<BvhNode> nodes;
   std::vector<Aabb> box_of(view.triangle_count);
   for (std::uint64_t t = 0; t < view.triangle_count; ++t) box_of[t] = view.triangle_bounds(t);
+  std::vector<std::uint64_t> code_of;  // by scene triangle
+  if (radix_below > 0) {
+    code_of.resize(view.triangle_count);
+    for (std::uint64_t i = 0; i < tree.primitive_count; ++i) code_of[triangle_ids[i]] = codes[i];
+  }
 
   // A node over the positions [first, first + count) at treelet depth `depth`; returns its index.
   struct Sah {
     std::vector<BvhNode>& nodes;
     std::vector<std::uint32_t>& ids;
     const std::vector<Aabb>& box_of;  // by scene triangle
-    std::uint32_t leaf_size, bins;
+    const std::vector<std::uint64_t>& code_of;  // by scene triangle
+    std::uint32_t leaf_size, bins, radix_below;
 
     std::uint32_t leaf(std::uint64_t first, std::uint64_t count) {
       BvhNode node;
@@ -82,6 +94,13 @@ inline SahTreeletTree rebuild_treelets_sah(const BvhTree& tree, const TriangleVi
     std::uint32_t build(std::uint64_t first, std::uint64_t count, std::uint32_t depth) {
       if (count < 2) return leaf(first, count);
       if (sah::must_halve(depth, count)) return by_count(first, count, depth);
+      if (count < radix_below) {
+        // The stable partitions above kept the node's triangles in Morton order.
+        if (count <= leaf_size) return leaf(first, count);
+        std::vector<std::uint64_t> node_codes(count);
+        for (std::uint64_t i = 0; i < count; ++i) node_codes[i] = code_of[ids[first + i]];
+        return inner(first, count, radix_tree_split(node_codes.data(), 0, count), depth);
+      }
       const std::uint32_t bins = sah::bins_for(this->bins, count);
       const auto begin = ids.begin() + std::ptrdiff_t(first), end = begin + std::ptrdiff_t(count);
       Aabb node = Aabb::empty();
@@ -144,7 +163,7 @@ inline SahTreeletTree rebuild_treelets_sah(const BvhTree& tree, const TriangleVi
       });
       return inner(first, count, std::uint64_t(middle - begin), depth);
     }
-  } sah_builder{nodes, out.triangle_ids, box_of, leaf_size, bins};
+  } sah_builder{nodes, out.triangle_ids, box_of, code_of, leaf_size, bins, radix_below};
 
   // The top nodes as they are; each large root rebuilt.
   struct Top {
