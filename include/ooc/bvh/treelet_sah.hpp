@@ -320,9 +320,8 @@ struct SahTreeletsKernel {
 
     block.phase([&](std::uint32_t t) {
       for (std::uint32_t i = t; i < count; i += block_threads) {
-        Aabb b = Aabb::empty();
-        for (std::uint32_t c = 0; c < 3; ++c) b.grow(vertices[indices[3 * i + c]]);
-        v.boxes[i] = b;
+        const std::uint32_t* c = indices + 3 * i;
+        v.boxes[i] = corner_box(vertices[c[0]], vertices[c[1]], vertices[c[2]]);
         v.order[i] = i;
       }
     });
