@@ -120,18 +120,23 @@ TEST_CASE("radix sort over a bit range orders by those bits only, stably") {
 TEST_CASE("radix sort skips the scatter of a digit that all keys share") {
   ooc::CpuSimtDevice device = ooc_test::make_device();
   const std::uint64_t n = 10000;
-  // Keys below 200 differ in their lowest digit only: one scatter, seven skipped passes.
+  // Keys below 200 differ in their lowest digit only: one pass, the seven digits above
+  // not even counted (the varying bits say they are all equal).
   check_sort<std::uint64_t, std::uint32_t>(device, Keys::low_bits_only, n, 0, 64);
-  CHECK(device.kernel_stats().at("radix_sort.upsweep").launches == 8);
+  CHECK(device.kernel_stats().at("radix_sort.varying").launches == 1);
+  CHECK(device.kernel_stats().at("radix_sort.upsweep").launches == 1);
   CHECK(device.kernel_stats().at("radix_sort.downsweep").launches == 1);
   // All keys equal: nothing moves at all.
   device.reset_kernel_stats();
   check_sort<std::uint64_t, std::uint32_t>(device, Keys::all_equal, n, 0, 64);
+  CHECK(device.kernel_stats().count("radix_sort.upsweep") == 0);
   CHECK(device.kernel_stats().count("radix_sort.downsweep") == 0);
-  // 60-bit codes in 32 bits of key range: a partial last digit.
+  // 60-bit codes in 32 bits of key range: a partial last digit, whose 16 buckets of 625
+  // items on average take the MSD path (one partition pass, then the buckets).
   device.reset_kernel_stats();
   check_sort<std::uint64_t, std::uint32_t>(device, Keys::morton60, n, 0, 60);
-  CHECK(device.kernel_stats().at("radix_sort.downsweep").launches == 8);
+  CHECK(device.kernel_stats().at("radix_sort.downsweep").launches == 1);
+  CHECK(device.kernel_stats().at("radix_sort.buckets").launches == 1);
 }
 
 TEST_CASE("radix sort: keys only") {

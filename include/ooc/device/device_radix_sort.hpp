@@ -1,12 +1,23 @@
 /// \file
-/// Device-wide stable LSD radix sort of key-value pairs (32- or 64-bit unsigned keys, any
+/// Device-wide stable radix sort of key-value pairs (32- or 64-bit unsigned keys, any
 /// trivially copyable value), 8-bit digits, over the key bits [begin_bit, end_bit). The
 /// in-core sort of the paper's buckets (§5.1) and of every bucket merge.
 ///
-/// Each digit pass is three launches, as in Merrill and Grimshaw, "High Performance and
-/// Scalable Radix Sorting" (2011), not the one-sweep decoupled look-back (which
-/// needs blocks to wait on one another, a forward-progress guarantee the CPU back end
-/// does not give):
+/// First `radix_sort.varying` ORs every key's difference from the first key: digits in
+/// which no key differs are no passes at all (60-bit Morton codes in 64-bit words, small
+/// ranges), and the most significant varying digit is known. Then one of two paths:
+///
+/// MSD path, when the buckets that digit makes are large enough on average to pay for a
+/// block each and the largest fits a share of the device's cache (`radix_sort.largest`
+/// reads the largest back): one memory pass (the LSD pass below, by that digit) partitions
+/// the items stably into up to 256 buckets, then `radix_sort.buckets` sorts each bucket by
+/// the digits below, one block a bucket, with passes that stay in the cache (random 64-bit
+/// keys: one pass through memory instead of eight).
+///
+/// LSD path otherwise (small inputs, skewed keys): a pass a varying digit, each three
+/// launches, as in Merrill and Grimshaw, "High Performance and Scalable Radix Sorting"
+/// (2011), not the one-sweep decoupled look-back (which needs blocks to wait on one
+/// another, a forward-progress guarantee the CPU back end does not give):
 ///  1. `radix_sort.upsweep`: every thread of every tile counts the digits of its run; the
 ///     tile's sums go into a digit-major histogram `[256][tiles]`, so that an exclusive
 ///     scan of it gives, for digit d and tile b, the first output slot of the items of
@@ -21,11 +32,9 @@
 ///     the writes of a tile to 256 sequential runs instead of a scatter, which measured
 ///     faster there. Each thread copies the runs of its own digits (a CUDA back end that
 ///     wants coalesced stores would stride the copy over the block instead).
-/// Between 1 and 3, `radix_sort.check` looks at the scanned histogram; when one digit holds
-/// all n items the host skips the scatter (the pass would be the identity), so keys whose
-/// high digits are all equal (60-bit Morton codes in 64-bit words, small ranges) cost one
-/// histogram pass per such digit, not a full pass. Passes ping-pong between the caller's
-/// arrays and a double buffer in `temp`; the result always ends in the caller's arrays.
+/// Passes ping-pong between the caller's arrays and a double buffer in `temp`; the result
+/// always ends in the caller's arrays. Both paths are stable, so the result is the one
+/// stable order whatever the path, the device or its thread count.
 #pragma once
 
 #include <cstddef>
@@ -35,8 +44,8 @@
 #include <type_traits>
 
 #include "ooc/config.hpp"
+#include "ooc/device/block_reduce.hpp"
 #include "ooc/device/block_scan.hpp"
-#include "ooc/device/block_vote.hpp"
 #include "ooc/device/device_scan.hpp"
 #include "ooc/device/kernel.hpp"
 #include "ooc/device/temp_storage.hpp"
@@ -120,27 +129,88 @@ struct RadixUpsweepKernel {
   }
 };
 
-/// Between passes 2 and 3: `*trivial` = 1 when one digit holds all n items (the pass is
-/// the identity), from the scanned histogram; one block of 256 threads, one per digit.
-struct RadixCheckKernel {
+/// Before any pass: the key bits that vary, OR over the tile of (key ^ keys[0]), one word
+/// a tile (`words[tile]`), so that digits no key differs in are never sorted by and the
+/// most significant digit that varies is known before the first pass.
+template <class Key>
+struct RadixVaryingBitsKernel {
+  static constexpr std::uint32_t block_threads = radix_block_threads;
+  static constexpr std::uint32_t items_per_thread = 1024;
+  static constexpr std::uint64_t tile_items = std::uint64_t(block_threads) * items_per_thread;
+  struct Shared {
+    BlockReduceStorage<Key, radix_block_threads> reduce;
+  };
+  const Key* keys;
+  std::uint64_t n;
+  Key* words;
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    const std::uint64_t base = std::uint64_t(block.index()) * tile_items;
+    block.phase([&](std::uint32_t t) {
+      const Key* const in = keys;
+      const Key first = in[0];
+      std::uint64_t begin, end;
+      radix_run<items_per_thread>(base, t, n, begin, end);
+      Key varying = 0;
+      for (std::uint64_t i = begin; i < end; ++i) varying |= Key(in[i] ^ first);
+      shared.reduce.items[t] = varying;
+    });
+    const Key all = block_reduce(block, shared.reduce, BitOr{});
+    block.phase([&](std::uint32_t t) {
+      if (t == 0) words[block.index()] = all;
+    });
+  }
+};
+
+/// The OR of the varying-bits kernel's tile words into `*out`; one block.
+template <class Key>
+struct RadixVaryingReduceKernel {
   static constexpr std::uint32_t block_threads = radix_digits;
   struct Shared {
-    BlockVoteStorage<radix_digits> vote;
+    BlockReduceStorage<Key, radix_digits> reduce;
+  };
+  const Key* words;
+  std::uint64_t count;
+  Key* out;
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    block.phase([&](std::uint32_t t) {
+      Key varying = 0;
+      for (std::uint64_t i = t; i < count; i += block_threads) varying |= words[i];
+      shared.reduce.items[t] = varying;
+    });
+    const Key all = block_reduce(block, shared.reduce, BitOr{});
+    block.phase([&](std::uint32_t t) {
+      if (t == 0) *out = all;
+    });
+  }
+};
+
+/// Between passes 2 and 3 of the most significant varying digit: `*largest` = the most
+/// items one digit holds (the largest bucket the partition by that digit would make),
+/// from the scanned histogram; one block of 256 threads, one per digit.
+struct RadixLargestDigitKernel {
+  static constexpr std::uint32_t block_threads = radix_digits;
+  struct Shared {
+    BlockReduceStorage<std::uint32_t, radix_digits> reduce;
   };
   const std::uint32_t* scanned;
   std::uint64_t tiles;
   std::uint64_t n;
-  std::uint32_t* trivial;
+  std::uint32_t* largest;
 
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
-    const bool one_digit = block_any(block, shared.vote, [&](std::uint32_t d) {
+    block.phase([&](std::uint32_t d) {
       const std::uint64_t first = scanned[std::uint64_t(d) * tiles];
       const std::uint64_t next = d + 1 < radix_digits ? scanned[std::uint64_t(d + 1) * tiles] : n;
-      return next - first == n;
+      shared.reduce.items[d] = std::uint32_t(next - first);
     });
+    const std::uint32_t most = block_reduce(block, shared.reduce, Max{});
     block.phase([&](std::uint32_t t) {
-      if (t == 0) *trivial = one_digit ? 1u : 0u;
+      if (t == 0) *largest = most;
     });
   }
 };
@@ -276,6 +346,169 @@ struct RadixDownsweepKernel {
   }
 };
 
+/// The MSD path's second step: after one pass has partitioned the items by their most
+/// significant varying digit (into `keys_alt`), block b sorts bucket b, the items of
+/// digit b, by the digits below with an LSD sort of its own. A bucket is small enough to
+/// stay in the cache (`radix_bucket_max_items`), so its passes read and write the cache
+/// instead of memory, and need no launch, device scan or per-tile histogram of their own.
+/// A pass scans each thread's digit counts in the block and scatters the thread's run in
+/// order (stable); the scatter also counts the next pass's digits, by the thread whose
+/// run each item lands in (runs are a power of two long, so that thread is a shift), so
+/// only the first pass reads the bucket just to count it. Passes ping-pong between the
+/// bucket's slots in `keys_alt` and in `keys`; a bucket that ends in `keys_alt` is copied
+/// to `keys`, so every bucket ends in the caller's arrays. Digits no key varies in are
+/// skipped, and so is a pass in which one digit holds the whole bucket (the identity).
+template <class Key, class Value>
+struct RadixBucketKernel {
+  static constexpr std::uint32_t block_threads = radix_block_threads;
+  static constexpr std::uint32_t digits_per_thread = radix_digits / radix_block_threads;
+  /// Log2 of the fewest items a thread's run holds (small buckets use fewer threads, so
+  /// that the per-thread digit counters do not cost more than the items they count).
+  static constexpr std::uint32_t min_run_log = 10;
+  struct Shared {
+    std::uint32_t rank[2][radix_block_threads][radix_digits];  ///< This pass's and the next pass's counts, per thread and digit.
+    std::uint32_t digit_start[radix_digits];  ///< Per digit: its count, then its first slot in the bucket.
+    std::uint32_t one_digit[radix_block_threads];  ///< Per thread: one of its digits holds the whole bucket.
+    BlockScanStorage<std::uint32_t, radix_block_threads> scan;  ///< Digit counts of each thread's digits.
+  };
+  Key* keys;
+  Value* values;  ///< Null for a keys-only sort.
+  Key* keys_alt;
+  Value* values_alt;
+  std::uint64_t n;
+  const std::uint32_t* scanned;  ///< The exclusive scan of the partition pass's histogram.
+  std::uint64_t tiles;           ///< Tiles of that histogram.
+  std::uint32_t begin_bit;       ///< Shift of the lowest digit.
+  std::uint32_t passes;          ///< Digits below the partition's digit (all 8 bits wide).
+  Key varying;                   ///< Key bits in which some keys differ.
+
+  /// The first digit from `k` on (below `passes`) in which some keys differ; `passes` if none.
+  OOC_HD std::uint32_t next_varying(std::uint32_t k) const {
+    while (k < passes && ((varying >> (begin_bit + k * radix_bits)) & Key(radix_digits - 1)) == 0) ++k;
+    return k;
+  }
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    const std::uint32_t bucket = block.index();
+    const std::uint64_t start = scanned[std::uint64_t(bucket) * tiles];
+    const std::uint64_t end = bucket + 1 < radix_digits ? scanned[std::uint64_t(bucket + 1) * tiles] : n;
+    const std::uint32_t m = std::uint32_t(end - start);
+    if (m == 0) return;
+    std::uint32_t run_log = min_run_log;
+    while ((std::uint64_t(block_threads) << run_log) < m) ++run_log;
+    const std::uint32_t run = 1u << run_log;
+    const std::uint32_t active = std::uint32_t((std::uint64_t(m) + run - 1) >> run_log);
+    const bool with_values = values != nullptr;
+    bool in_alt = true;
+    std::uint32_t cur = 0;      // the table that holds this pass's counts
+    bool counted = false;       // whether it holds them (the previous scatter counted them)
+    for (std::uint32_t k = next_varying(0); k < passes && m > 1;) {
+      const std::uint32_t shift = begin_bit + k * radix_bits;
+      const std::uint32_t k_next = next_varying(k + 1);
+      const std::uint32_t next_shift = begin_bit + k_next * radix_bits;
+      const bool count_next = k_next < passes;
+      const Key* const src = (in_alt ? keys_alt : keys) + start;
+      Key* const dst = (in_alt ? keys : keys_alt) + start;
+      const Value* const src_values = with_values ? (in_alt ? values_alt : values) + start : nullptr;
+      Value* const dst_values = with_values ? (in_alt ? values : values_alt) + start : nullptr;
+      // Step 1 (first pass, or after an identity pass): each thread counts its run's digits.
+      if (!counted) {
+        block.phase([&](std::uint32_t t) {
+          if (t >= active) return;
+          std::uint32_t* mine = shared.rank[cur][t];
+          for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = 0;
+          const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
+          for (std::uint32_t i = b; i < e; ++i) ++mine[std::uint32_t(src[i] >> shift) & (radix_digits - 1)];
+        });
+      }
+      // Step 2: per digit, an exclusive scan of the counts across threads, in thread order
+      // (each thread owns adjacent digits, as in the downsweep), and the digit totals.
+      block.phase([&](std::uint32_t t) {
+        const std::uint32_t first = t * digits_per_thread;
+        std::uint32_t running[digits_per_thread] = {};
+        for (std::uint32_t u = 0; u < active; ++u) {
+          std::uint32_t* row = shared.rank[cur][u] + first;
+          for (std::uint32_t q = 0; q < digits_per_thread; ++q) {
+            const std::uint32_t c = row[q];
+            row[q] = running[q];
+            running[q] += c;
+          }
+        }
+        std::uint32_t sum = 0, whole = 0;
+        for (std::uint32_t q = 0; q < digits_per_thread; ++q) {
+          shared.digit_start[first + q] = running[q];
+          sum += running[q];
+          whole |= running[q] == m ? 1u : 0u;
+        }
+        shared.one_digit[t] = whole;
+        shared.scan.items[t] = sum;
+      });
+      // Step 3: an exclusive scan over digits gives each digit's first slot.
+      block_exclusive_scan(block, shared.scan, Plus{}, 0u);
+      std::uint32_t identity = 0;
+      for (std::uint32_t t = 0; t < block_threads; ++t) identity |= shared.one_digit[t];
+      if (identity != 0) {  // one digit holds the bucket: the pass would keep the order
+        counted = false;
+        k = k_next;
+        continue;
+      }
+      // Each thread's digits' first slots; the next pass's counters start at zero.
+      block.phase([&](std::uint32_t t) {
+        const std::uint32_t first = t * digits_per_thread;
+        std::uint32_t slot = shared.scan.items[t];
+        for (std::uint32_t q = 0; q < digits_per_thread; ++q) {
+          const std::uint32_t count = shared.digit_start[first + q];
+          shared.digit_start[first + q] = slot;
+          slot += count;
+        }
+        if (count_next && t < active)
+          for (std::uint32_t d = 0; d < radix_digits; ++d) shared.rank[cur ^ 1][t][d] = 0;
+      });
+      // Step 4: each thread scatters its run, in order, to its slots, and counts the next
+      // digit of every item for the thread whose run the slot falls in.
+      block.phase([&](std::uint32_t t) {
+        if (t >= active) return;
+        std::uint32_t* mine = shared.rank[cur][t];
+        for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] += shared.digit_start[d];
+        std::uint32_t(*next)[radix_digits] = shared.rank[cur ^ 1];
+        const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
+        auto scatter = [&](auto values_too, auto count_too) {
+          for (std::uint32_t i = b; i < e; ++i) {
+            const Key key = src[i];
+            const std::uint32_t slot = mine[std::uint32_t(key >> shift) & (radix_digits - 1)]++;
+            dst[slot] = key;
+            if constexpr (decltype(values_too)::value) dst_values[slot] = src_values[i];
+            if constexpr (decltype(count_too)::value)
+              block.block_atomic_add(&next[slot >> run_log][std::uint32_t(key >> next_shift) & (radix_digits - 1)],
+                                     1u);
+          }
+        };
+        if (with_values) {
+          if (count_next) scatter(std::true_type{}, std::true_type{});
+          else scatter(std::true_type{}, std::false_type{});
+        } else {
+          if (count_next) scatter(std::false_type{}, std::true_type{});
+          else scatter(std::false_type{}, std::false_type{});
+        }
+      });
+      in_alt = !in_alt;
+      cur ^= 1;
+      counted = count_next;
+      k = k_next;
+    }
+    if (in_alt) {
+      block.phase([&](std::uint32_t t) {
+        if (t >= active) return;
+        const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
+        for (std::uint32_t i = b; i < e; ++i) keys[start + i] = keys_alt[start + i];
+        if (with_values)
+          for (std::uint32_t i = b; i < e; ++i) values[start + i] = values_alt[start + i];
+      });
+    }
+  }
+};
+
 /// The value type the kernels stage: `NoValue` for a keys-only sort (`Value` = void).
 template <class Value>
 using RadixStagedValue = std::conditional_t<std::is_void_v<Value>, NoValue, Value>;
@@ -297,12 +530,26 @@ constexpr std::size_t device_radix_sort_temp_bytes(std::uint64_t n) {
   const std::uint64_t histogram = std::uint64_t(detail::radix_digits) * detail::radix_tiles<Key, Value>(n);
   std::size_t bytes = temp_alignment_slack + temp_array_bytes<Key>(n) + temp_array_bytes<std::uint32_t>(histogram) +
                       temp_array_bytes<std::uint16_t>(histogram * detail::radix_block_threads) +
-                      temp_array_bytes<std::uint32_t>(1) + detail::tile_scan_levels_bytes<std::uint32_t>(histogram);
+                      temp_array_bytes<std::uint64_t>(2) + detail::tile_scan_levels_bytes<std::uint32_t>(histogram);
   if constexpr (!std::is_void_v<Value>) bytes += temp_array_bytes<Value>(n);
   return bytes;
 }
 
 namespace detail {
+
+/// Fewest items the MSD path's buckets hold on average: below it a bucket's block spends
+/// more on its per-pass digit counters than on its items, and the LSD passes (in the
+/// cache anyway at such sizes) are faster (2^16 random pairs: 1.8 ms LSD, 2.2 ms MSD;
+/// 2^17: 3.8 against 3.3 ms, one thread).
+inline constexpr std::uint64_t radix_msd_min_bucket_items = 512;
+
+/// Largest bucket the MSD path sorts in one block: a bucket and its double buffer take at
+/// most a quarter of the device's cache, so that the buckets two workers sort at once stay
+/// there with room to spare (349K 12-byte pairs for a 32 MiB cache; buckets of 256K
+/// pairs, 2^26 random keys, sorted 1.8x faster than by the LSD passes on one thread).
+inline std::uint64_t radix_bucket_max_items(std::size_t cache_bytes, std::size_t pair_bytes) {
+  return cache_bytes / (4 * 2 * pair_bytes);
+}
 
 template <class Device, class Key, class Value>
 void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void* temp, std::size_t temp_bytes,
@@ -327,7 +574,9 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   require_temp_bytes(name, needed, temp, temp_bytes);
   if (n <= 1 || begin_bit == end_bit) return;
 
-  // Carve the double buffer, the histogram, its scan's levels and the check flag.
+  // Carve the double buffer, the histogram, the per-thread counts, the read-back words
+  // and the histogram scan's levels. The varying-bits tile words use the per-thread
+  // counts' room (a word a 16K keys, well inside), which no pass has filled yet.
   const std::uint64_t tiles = radix_tiles<Key, Value>(n);
   const std::uint64_t histogram_items = std::uint64_t(radix_digits) * tiles;
   TempCarver carver(temp);
@@ -336,29 +585,81 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   if (!with_values) values_alt = nullptr;
   std::uint32_t* histogram = carver.template take<std::uint32_t>(histogram_items);
   std::uint16_t* thread_counts = carver.template take<std::uint16_t>(histogram_items * radix_block_threads);
-  std::uint32_t* trivial = carver.template take<std::uint32_t>(1);
+  std::uint64_t* readback = carver.template take<std::uint64_t>(2);
   void* scan_temp = carver.rest();
+  Key* varying_words = reinterpret_cast<Key*>(thread_counts);
+  Key* varying_out = reinterpret_cast<Key*>(readback);
+  std::uint32_t* largest_out = reinterpret_cast<std::uint32_t*>(readback + 1);
 
-  const bool streaming = 2 * n * (sizeof(Key) + (with_values ? sizeof(Value) : 0)) > device.cache_bytes();
+  // The key bits that vary (one read of the keys, one word back to the host): digits in
+  // which no key differs are no passes at all (keys whose high digits are all equal:
+  // Morton codes in wider words, small ranges, sorted runs of equal prefixes).
+  const std::uint64_t varying_tiles = blocks_for(n, RadixVaryingBitsKernel<Key>::tile_items);
+  device.launch("radix_sort.varying", varying_tiles, RadixVaryingBitsKernel<Key>{keys, n, varying_words});
+  device.launch("radix_sort.varying_reduce", 1, RadixVaryingReduceKernel<Key>{varying_words, varying_tiles, varying_out});
+  Key varying = 0;
+  device.copy_to_host(&varying, varying_out, sizeof(varying));
+  const Key range_mask = Key((end_bit - begin_bit == key_bits ? ~Key(0) : (Key(1) << (end_bit - begin_bit)) - 1)
+                             << begin_bit);
+  varying &= range_mask;
+  if (varying == 0) return;  // every key has the same bits [begin_bit, end_bit)
+
+  // The digits to sort by, least significant first.
+  int shifts[key_bits / int(radix_bits) + 1];
+  int digit_count = 0;
+  for (int shift = begin_bit; shift < end_bit; shift += int(radix_bits))
+    if (((varying >> shift) & Key(radix_digits - 1)) != 0) shifts[digit_count++] = shift;
+  auto digit_mask = [&](int shift) {
+    const int bits = end_bit - shift < int(radix_bits) ? end_bit - shift : int(radix_bits);
+    return Key((Key(1) << bits) - 1);
+  };
+
+  const std::size_t pair_bytes = sizeof(Key) + (with_values ? sizeof(Value) : 0);
+  const bool streaming = 2 * n * pair_bytes > device.cache_bytes();
+  auto upsweep_and_scan = [&](const Key* src, int shift) {
+    device.launch("radix_sort.upsweep", tiles,
+                  RadixUpsweepKernel<Key, Value>{src, n, std::uint32_t(shift), digit_mask(shift), histogram,
+                                                 thread_counts});
+    tile_scan(device, histogram_items, LoadArray<std::uint32_t>{histogram}, StoreExclusive<std::uint32_t>{histogram},
+              Plus{}, std::uint32_t(0), scan_temp, static_cast<std::uint32_t*>(nullptr),
+              ScanLabels{"radix_sort.scan.reduce", "radix_sort.scan.downsweep", "radix_sort.scan.single"});
+  };
+  auto downsweep = [&](const Key* src, const Value* src_values, Key* dst, Value* dst_values, int shift) {
+    device.launch("radix_sort.downsweep", tiles,
+                  RadixDownsweepKernel<Key, Value>{src, src_values, dst, dst_values, n, std::uint32_t(shift),
+                                                   digit_mask(shift), histogram, thread_counts, streaming});
+  };
+
+  // MSD path: one pass partitions by the most significant varying digit (stable), then
+  // each bucket is sorted by the digits below in the cache, one block a bucket. Taken
+  // when the largest bucket fits the bound; skewed keys (one digit holding most items)
+  // take the LSD path instead, having paid one extra upsweep for the look.
+  const int top_shift = shifts[digit_count - 1];
+  const int top_bits = end_bit - top_shift < int(radix_bits) ? end_bit - top_shift : int(radix_bits);
+  if (digit_count > 1 && (n >> top_bits) >= radix_msd_min_bucket_items) {
+    upsweep_and_scan(keys, top_shift);
+    device.launch("radix_sort.largest", 1, RadixLargestDigitKernel{histogram, tiles, n, largest_out});
+    std::uint32_t largest = 0;
+    device.copy_to_host(&largest, largest_out, sizeof(largest));
+    if (largest <= radix_bucket_max_items(device.cache_bytes(), pair_bytes)) {
+      downsweep(keys, with_values ? values : nullptr, keys_alt, values_alt, top_shift);
+      device.launch("radix_sort.buckets", radix_digits,
+                    RadixBucketKernel<Key, Value>{keys, with_values ? values : nullptr, keys_alt, values_alt, n,
+                                                  histogram, tiles, std::uint32_t(begin_bit),
+                                                  std::uint32_t((top_shift - begin_bit) / int(radix_bits)), varying});
+      return;
+    }
+  }
+
+  // LSD path: one pass a varying digit, ping-ponging between the caller's arrays and the
+  // double buffer; the result always ends in the caller's arrays.
   Key* keys_src = keys;
   Value* values_src = with_values ? values : nullptr;
   Key* keys_dst = keys_alt;
   Value* values_dst = values_alt;
-  for (int shift = begin_bit; shift < end_bit; shift += int(radix_bits)) {
-    const int bits = end_bit - shift < int(radix_bits) ? end_bit - shift : int(radix_bits);
-    const Key mask = Key((Key(1) << bits) - 1);
-    device.launch("radix_sort.upsweep", tiles,
-                  RadixUpsweepKernel<Key, Value>{keys_src, n, std::uint32_t(shift), mask, histogram, thread_counts});
-    tile_scan(device, histogram_items, LoadArray<std::uint32_t>{histogram}, StoreExclusive<std::uint32_t>{histogram},
-              Plus{}, std::uint32_t(0), scan_temp, static_cast<std::uint32_t*>(nullptr),
-              ScanLabels{"radix_sort.scan.reduce", "radix_sort.scan.downsweep", "radix_sort.scan.single"});
-    device.launch("radix_sort.check", 1, RadixCheckKernel{histogram, tiles, n, trivial});
-    std::uint32_t skip = 0;
-    device.copy_to_host(&skip, trivial, sizeof(skip));
-    if (skip != 0) continue;
-    device.launch("radix_sort.downsweep", tiles,
-                  RadixDownsweepKernel<Key, Value>{keys_src, values_src, keys_dst, values_dst, n, std::uint32_t(shift),
-                                                   mask, histogram, thread_counts, streaming});
+  for (int digit = 0; digit < digit_count; ++digit) {
+    upsweep_and_scan(keys_src, shifts[digit]);
+    downsweep(keys_src, values_src, keys_dst, values_dst, shifts[digit]);
     Key* k = keys_src;
     keys_src = keys_dst;
     keys_dst = k;
