@@ -272,6 +272,17 @@ std::vector<Setting> make_settings(bool quick) {
       c.top_sah = true;
       c.treelet_sah_bins = 16;
     });
+  // SAH down to nodes of N triangles, the radix rule below (treelet_radix_below), with
+  // the SAH top: most of the SAH's gain for a fraction of its time (the label names only
+  // the knob: the quick run's check splits the CSV on commas).
+  const std::vector<std::uint32_t> radix_below =
+      quick ? std::vector<std::uint32_t>{64} : std::vector<std::uint32_t>{256, 1024, 2048};
+  for (std::uint32_t r : radix_below)
+    add("radix_below", "radix_below=" + std::to_string(r), [r](ooc::HlbvhBuildConfig& c) {
+      c.top_sah = true;
+      c.treelet_sah_bins = 8;
+      c.treelet_radix_below = r;
+    });
   add("test", "test=fast", none, ooc::TriangleTest::fast);
   // Presets: what a user would set together.
   add(
