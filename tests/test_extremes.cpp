@@ -181,21 +181,28 @@ ooc::Hlbvh checked_build(const ooc::Scene& scene, std::uint32_t leaf = 1) {
   for (const ooc::BvhNode& node : tree.nodes) nonfinite += finite_box(node.box) ? 0 : 1;
   CHECK(nonfinite == 0);
 
-  // The same with stage 3b's SAH step: its reference, the validator over the permuted
-  // triangles, finite boxes (its areas are in double: no overflow at 1e30).
+  // The same with stage 3b's SAH step, down to the leaves and over radix levels below 64
+  // triangles: its reference, the validator over the permuted triangles, finite boxes
+  // (its areas are in double: no overflow at 1e30).
   const std::vector<std::uint32_t> ids(o.input.triangles.begin(), o.input.triangles.end());
-  const ooc::SahTreeletTree sah = ooc::rebuild_treelets_sah(o.tree, scene.view(), ids.data(), page_elements, 16);
-  config.treelet_sah_bins = 16;
-  const ooc::Hlbvh hs = ooc::build_hlbvh(arena, scene, config);
-  CHECK(layout_difference(hs, ooc::layout_hlbvh(sah.tree, scene.view(), sah.triangle_ids.data(), page_elements)) == "");
-  const ooc::BvhTree sah_tree = ooc::hlbvh_canonical_tree(hs);
-  const ooc::TriangleView view = scene.view();
-  const ooc::BvhValidation sah_report = ooc::validate_tree(
-      sah_tree, [&](std::uint64_t i) { return view.triangle_bounds(hs.triangle_ids[i]); }, options);
-  CHECK_MESSAGE(sah_report.ok(), sah_report.summary());
-  nonfinite = 0;
-  for (const ooc::BvhNode& node : sah_tree.nodes) nonfinite += finite_box(node.box) ? 0 : 1;
-  CHECK(nonfinite == 0);
+  for (std::uint32_t radix_below : {0u, 64u}) {
+    CAPTURE(radix_below);
+    const ooc::SahTreeletTree sah = ooc::rebuild_treelets_sah(o.tree, scene.view(), ids.data(), page_elements, 16,
+                                                              o.input.codes.data(), radix_below);
+    config.treelet_sah_bins = 16;
+    config.treelet_radix_below = radix_below;
+    const ooc::Hlbvh hs = ooc::build_hlbvh(arena, scene, config);
+    CHECK(layout_difference(hs, ooc::layout_hlbvh(sah.tree, scene.view(), sah.triangle_ids.data(), page_elements)) ==
+          "");
+    const ooc::BvhTree sah_tree = ooc::hlbvh_canonical_tree(hs);
+    const ooc::TriangleView view = scene.view();
+    const ooc::BvhValidation sah_report = ooc::validate_tree(
+        sah_tree, [&](std::uint64_t i) { return view.triangle_bounds(hs.triangle_ids[i]); }, options);
+    CHECK_MESSAGE(sah_report.ok(), sah_report.summary());
+    nonfinite = 0;
+    for (const ooc::BvhNode& node : sah_tree.nodes) nonfinite += finite_box(node.box) ? 0 : 1;
+    CHECK(nonfinite == 0);
+  }
   return h;
 }
 
