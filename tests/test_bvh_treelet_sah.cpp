@@ -40,7 +40,8 @@ SahOracle sah_oracle(const ooc::Scene& scene, std::uint32_t leaf, std::uint64_t 
   const std::vector<std::uint32_t> ids(in.triangles.begin(), in.triangles.end());
   SahOracle o;
   o.radix_sah = ooc::sah_cost(radix);
-  o.rebuilt = ooc::rebuild_treelets_sah(radix, scene.view(), ids.data(), threshold, bins, in.codes.data(), radix_below);
+  o.rebuilt =
+      ooc::rebuild_treelets_sah(radix, scene.view(), ids.data(), threshold, bins, in.codes.data(), radix_below);
   o.layout = ooc::layout_hlbvh(o.rebuilt.tree, scene.view(), o.rebuilt.triangle_ids.data(), threshold);
   return o;
 }

@@ -358,7 +358,8 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     for (std::uint64_t r0 = 0; r0 < k_roots;) {
       // The round: as many roots as fit (at least one: `least` showed it does).
       std::uint64_t r1 = r0 + 1, m = root_count[r0];
-      while (r1 < k_roots && detail::stage3_round_bytes<Device>(m + root_count[r1], r1 + 1 - r0, sah, round_codes) <= room)
+      while (r1 < k_roots &&
+             detail::stage3_round_bytes<Device>(m + root_count[r1], r1 + 1 - r0, sah, round_codes) <= room)
         m += root_count[r1++];
       const std::uint64_t r = r1 - r0;
       ++stats.stage3_rounds;

@@ -36,11 +36,8 @@ namespace detail {
 /// docs/BVH.md: the first code with the highest differing bit, or the middle of equal codes.
 /// The same rule as the reference builder's `radix_tree_split`, written again on purpose:
 /// the reference is the oracle and stays host code apart from the kernels (the tests'
-/// RecursiveRadixTree checks both against a third, linear formulation). `Codes` is a
-/// pointer, or anything whose `[i]` gives the code at position i (SahTreeletsKernel's
-/// codes seen through its permutation).
-template <class Codes>
-OOC_HD inline std::uint64_t treelet_split(const Codes& codes, std::uint64_t first, std::uint64_t count) {
+/// RecursiveRadixTree checks both against a third, linear formulation).
+OOC_HD inline std::uint64_t treelet_split(const std::uint64_t* codes, std::uint64_t first, std::uint64_t count) {
   const std::uint64_t last = first + count - 1;
   const std::uint64_t a = codes[first], b = codes[last];
   if (a == b) return first + count / 2;
