@@ -110,16 +110,23 @@ struct Saxpy {
   std::uint64_t n;
   template <class Block>
   void operator()(Block& block, ooc::NoShared&) const {
+    // The fields in locals, as the OpenMP loop has them: the compiler cannot prove that
+    // the stores to y leave the kernel object alone, and checked every block's loop
+    // against it at run time (docs/DEVICE.md, "fields to locals").
+    const float scale = a;
+    const float* const in = x;
+    float* const out = y;
     const std::uint64_t first = block.global_thread(0);
     if (first + block_threads <= n) {
       block.phase([&](std::uint32_t t) {
         const std::uint64_t i = first + t;
-        y[i] = a * x[i] + y[i];
+        out[i] = scale * in[i] + out[i];
       });
     } else {
+      const std::uint64_t count = n;
       block.phase([&](std::uint32_t t) {
         const std::uint64_t i = first + t;
-        if (i < n) y[i] = a * x[i] + y[i];
+        if (i < count) out[i] = scale * in[i] + out[i];
       });
     }
   }

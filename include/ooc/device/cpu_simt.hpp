@@ -12,6 +12,7 @@
 #endif
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -24,6 +25,8 @@
 #include <stdexcept>
 #include <string>
 #include <type_traits>
+#include <utility>
+#include <vector>
 
 #include "ooc/config.hpp"
 #include "ooc/device/kernel.hpp"
@@ -100,6 +103,27 @@ inline std::size_t last_level_cache_bytes() {
     largest = value > largest ? value : largest;
   }
   return largest > 0 ? largest : std::size_t(32) << 20;
+}
+
+/// This thread's block shared storage: a 64-byte aligned buffer of at least `bytes` that
+/// lives as long as the thread and only grows, so that a launch's workers (OpenMP keeps
+/// its threads between parallel regions) take no allocation per launch; a fresh mapping
+/// per launch also page-faulted every block's first touch of it.
+inline void* worker_shared_storage(std::size_t bytes) {
+  struct Buffer {
+    void* data = nullptr;
+    std::size_t bytes = 0;
+    ~Buffer() { ::operator delete(data, std::align_val_t(64)); }
+  };
+  thread_local Buffer buffer;
+  if (buffer.bytes < bytes) {
+    ::operator delete(buffer.data, std::align_val_t(64));
+    buffer.data = nullptr;  // an exception below leaves no dangling buffer
+    buffer.bytes = 0;
+    buffer.data = ::operator new(bytes, std::align_val_t(64));
+    buffer.bytes = bytes;
+  }
+  return buffer.data;
 }
 
 /// Orders this thread's streaming stores before what follows (they are weakly ordered).
@@ -294,29 +318,41 @@ class CpuSimtDevice {
       // No more workers than blocks, and no thread team at all for a one-worker launch:
       // small launches (a scan's top level, a check) then cost no wake-ups.
       const int workers = blocks < std::int64_t(worker_threads()) ? int(blocks) : worker_threads();
-      // Blocks go to workers in chunks as they free up: a chunk of one block for small
-      // grids, so that blocks of unequal work (one a large root) balance; about 64 chunks
-      // a worker for large ones, so that taking a chunk (an atomic) costs nothing beside
-      // the work (a chunk of one made a streaming kernel over 64K blocks 3x slower).
+      // Every worker starts on an equal contiguous share of the blocks and takes them in
+      // chunks from its front; a worker that runs out steals the back half of another's
+      // rest (`run_blocks`), so blocks of unequal work (one a large root) and a worker
+      // the OS has descheduled still balance, while a worker takes its own chunks from a
+      // cache line no other touches until then (a shared counter, OpenMP's dynamic
+      // schedule, cost every chunk a line transfer between the cores, and its loop a
+      // second barrier). A chunk is one block for small grids and about a 64th of a
+      // worker's share for large ones, so that taking it costs nothing beside the work.
       // Results cannot depend on it: blocks are independent.
       const std::int64_t chunk = std::max<std::int64_t>(1, blocks / (std::int64_t(workers) * 64));
+      if (ranges_.size() < std::size_t(workers)) ranges_.resize(std::size_t(workers));
+      for (int w = 0; w < workers; ++w)
+        ranges_[std::size_t(w)].range.store(pack_range(std::uint64_t(blocks) * std::uint64_t(w) / std::uint64_t(workers),
+                                                       std::uint64_t(blocks) * std::uint64_t(w + 1) / std::uint64_t(workers)),
+                                            std::memory_order_relaxed);
 #pragma omp parallel num_threads(workers) if (workers > 1)
       {
-        // One shared-storage instance and one order buffer per worker, reused by its blocks.
-        void* raw = ::operator new(sizeof(Shared) > 0 ? sizeof(Shared) : 1, std::align_val_t(64));
-        Shared* shared = static_cast<Shared*>(raw);
+        // One shared-storage instance and one order buffer per worker, reused by its blocks
+        // (and the storage by the worker's later launches).
+        Shared* shared = static_cast<Shared*>(detail::worker_shared_storage(sizeof(Shared)));
         std::uint32_t order[block_threads];
-#pragma omp for schedule(dynamic, chunk)
-        for (std::int64_t b = 0; b < blocks; ++b) {
+        auto run_block = [&](std::int64_t b) {
           if (shuffle) std::memset(static_cast<void*>(shared), 0xA5, sizeof(Shared));
           CpuBlock<block_threads> block(std::uint32_t(b), std::uint32_t(blocks), shuffle ? order : nullptr, seed);
           kernel(block, *shared);
-        }
+        };
+        run_blocks(workers, chunk, run_block);
         detail::streaming_store_fence();  // this worker's copy_streaming stores, before the launch returns
-        ::operator delete(raw, std::align_val_t(64));
       }
     }
-    KernelStats& stats = stats_[label];
+    // The last label's entry is kept (map nodes do not move) and compared with its own
+    // key: a launch in a loop of the same label then costs no string and no map search.
+    auto*& last = last_stats_.entry;
+    if (last == nullptr || last->first != label) last = &*stats_.try_emplace(label).first;
+    KernelStats& stats = last->second;
     stats.launches += 1;
     stats.blocks += grid_blocks;
     stats.seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -372,7 +408,10 @@ class CpuSimtDevice {
   /// Launch counts and times by label.
   const std::map<std::string, KernelStats>& kernel_stats() const { return stats_; }
   /// Forgets the launch statistics.
-  void reset_kernel_stats() { stats_.clear(); }
+  void reset_kernel_stats() {
+    stats_.clear();
+    last_stats_.entry = nullptr;
+  }
 
  private:
   /// A large copy runs on every worker, as a GPU's copy engine runs beside the host: a
@@ -394,9 +433,70 @@ class CpuSimtDevice {
     }
   }
 
+  /// One worker's share of a launch's blocks, [lo, hi) packed in one word (lo low), on
+  /// a cache line of its own: the owner takes blocks from the front, a worker that has run
+  /// out steals half of what is left from the back.
+  struct alignas(64) BlockRange {
+    std::atomic<std::uint64_t> range{0};
+    BlockRange() = default;
+    BlockRange(const BlockRange&) {}
+    BlockRange& operator=(const BlockRange&) { return *this; }
+  };
+  static std::uint64_t pack_range(std::uint64_t lo, std::uint64_t hi) { return (hi << 32) | lo; }
+
+  /// Runs, on this worker, `run_block(b)` for blocks of the ranges `ranges_[0..workers)`
+  /// until they are all empty (called inside the launch's parallel region by every worker;
+  /// each block runs exactly once, on whichever worker took it by its compare-exchange).
+  template <class RunBlock>
+  void run_blocks(int workers, std::int64_t chunk, RunBlock& run_block) {
+    const int me = workers > 1 ? omp_get_thread_num() : 0;
+    std::atomic<std::uint64_t>& mine = ranges_[std::size_t(me)].range;
+    for (;;) {
+      std::uint64_t r = mine.load(std::memory_order_relaxed);
+      const std::uint64_t lo = r & 0xFFFFFFFFull, hi = r >> 32;
+      if (lo < hi) {
+        const std::uint64_t take = std::min<std::uint64_t>(std::uint64_t(chunk), hi - lo);
+        if (mine.compare_exchange_weak(r, pack_range(lo + take, hi), std::memory_order_relaxed)) {
+          for (std::uint64_t b = lo; b < lo + take; ++b) run_block(std::int64_t(b));
+        }
+        continue;
+      }
+      // Out of blocks: steal the back half of another worker's range into our own.
+      bool stolen = false;
+      for (int k = 1; k < workers && !stolen; ++k) {
+        std::atomic<std::uint64_t>& victim = ranges_[std::size_t((me + k) % workers)].range;
+        std::uint64_t v = victim.load(std::memory_order_relaxed);
+        for (;;) {
+          const std::uint64_t vlo = v & 0xFFFFFFFFull, vhi = v >> 32;
+          if (vlo >= vhi) break;
+          const std::uint64_t half = (vhi - vlo + 1) / 2;
+          if (victim.compare_exchange_weak(v, pack_range(vlo, vhi - half), std::memory_order_relaxed)) {
+            mine.store(pack_range(vhi - half, vhi), std::memory_order_relaxed);
+            stolen = true;
+            break;
+          }
+        }
+      }
+      if (!stolen) return;
+    }
+  }
+
+  std::vector<BlockRange> ranges_;  ///< Per worker, the blocks of the running launch.
   CpuSimtOptions options_;
   std::size_t cache_bytes_;
   std::map<std::string, KernelStats> stats_;
+  /// The last launch's entry of `stats_`; a copied device starts without (it would point
+  /// into the other device's map).
+  struct LastStats {
+    std::pair<const std::string, KernelStats>* entry = nullptr;
+    LastStats() = default;
+    LastStats(const LastStats&) {}
+    LastStats& operator=(const LastStats&) {
+      entry = nullptr;
+      return *this;
+    }
+  };
+  LastStats last_stats_;
   DeviceCopyCounts copies_;
   std::uint64_t launch_counter_ = 0;
 };
