@@ -104,6 +104,11 @@ void BM_gnu_parallel_sort_pairs(benchmark::State& state) {
 // the CPU back end that phase is a branch-free loop the compiler vectorises.
 struct Saxpy {
   static constexpr std::uint32_t block_threads = 256;
+  /// Items a thread, contiguous (a float4 load and store a thread on a GPU): a block
+  /// covers 1024 items, so the launch's cost a block is spread over four times the work
+  /// of one item a thread.
+  static constexpr std::uint32_t items = 4;
+  static constexpr std::uint32_t block_items = block_threads * items;
   float a;
   const float* x;
   float* y;
@@ -116,17 +121,18 @@ struct Saxpy {
     const float scale = a;
     const float* const in = x;
     float* const out = y;
-    const std::uint64_t first = block.global_thread(0);
-    if (first + block_threads <= n) {
+    const std::uint64_t first = block.index() * block_items;
+    if (first + block_items <= n) {
       block.phase([&](std::uint32_t t) {
-        const std::uint64_t i = first + t;
-        out[i] = scale * in[i] + out[i];
+        const std::uint64_t i = first + std::uint64_t(t) * items;
+        for (std::uint32_t k = 0; k < items; ++k) out[i + k] = scale * in[i + k] + out[i + k];
       });
     } else {
       const std::uint64_t count = n;
       block.phase([&](std::uint32_t t) {
-        const std::uint64_t i = first + t;
-        if (i < count) out[i] = scale * in[i] + out[i];
+        const std::uint64_t i = first + std::uint64_t(t) * items;
+        for (std::uint32_t k = 0; k < items; ++k)
+          if (i + k < count) out[i + k] = scale * in[i + k] + out[i + k];
       });
     }
   }
@@ -142,7 +148,7 @@ void BM_saxpy_simt(benchmark::State& state) {
   std::vector<float> x(n, 1.0f), y(n, 2.0f);
   ooc::CpuSimtDevice device;
   for (auto _ : state) {
-    device.launch("bench.saxpy", ooc::blocks_for(n, Saxpy::block_threads), Saxpy{0.5f, x.data(), y.data(), n});
+    device.launch("bench.saxpy", ooc::blocks_for(n, Saxpy::block_items), Saxpy{0.5f, x.data(), y.data(), n});
     benchmark::DoNotOptimize(y.data());
   }
   set_stream_rate(state, n);
