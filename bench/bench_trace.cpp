@@ -10,6 +10,8 @@
 //             3 = the same at segment budget = 1/4 of the total treelet bytes
 //             4 = the same at 1/16
 //             5, 6 = 1/4 and 1/16 serving the most requested treelets first (ServeOrder)
+//             7, 8 = 1/4 and 1/16 with rays suspending at their first missing treelet
+//                    (deferred_treelets = 0, §6 as the paper gives it; 2-6 pass over up to 8)
 //     rays    0 = primary (pinhole camera, 512 x 384, pixel centres)
 //             1 = diffuse bounce (from the primary hits, cosine-distributed about the normal)
 //
@@ -122,7 +124,9 @@ void BM_trace(benchmark::State& state) {
                   : tracer == 3 ? " ooc-budget-1/4"
                   : tracer == 4 ? " ooc-budget-1/16"
                   : tracer == 5 ? " ooc-budget-1/4-most-requested"
-                                : " ooc-budget-1/16-most-requested"));
+                  : tracer == 6 ? " ooc-budget-1/16-most-requested"
+                  : tracer == 7 ? " ooc-budget-1/4-suspend-at-first"
+                                : " ooc-budget-1/16-suspend-at-first"));
   // Embree's rate on the same rays, timed again just before this run: on a shared
   // machine the load drifts, and a ratio is only worth something from one period.
   const double embree = tracer == 0 ? 0.0 : embree_rate(s, rays);
@@ -151,8 +155,9 @@ void BM_trace(benchmark::State& state) {
     ooc::TracerConfig config;
     // A budget below one slot is raised to one slot (the bunny's 7 treelets at 1/16).
     const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(s.hlbvh);
-    const std::uint64_t asked = (tracer == 3 || tracer == 5) ? total / 4 : total / 16;
-    config.serve_order = tracer >= 5 ? ooc::ServeOrder::most_requested : ooc::ServeOrder::ascending_id;
+    const std::uint64_t asked = (tracer == 3 || tracer == 5 || tracer == 7) ? total / 4 : total / 16;
+    config.serve_order = tracer == 5 || tracer == 6 ? ooc::ServeOrder::most_requested : ooc::ServeOrder::ascending_id;
+    if (tracer >= 7) config.deferred_treelets = 0;
     config.segment_budget_bytes = tracer == 2 ? 0 : (asked < least ? least : asked);
     state.counters["budget_fraction"] =
         tracer == 2 ? 1.0 : double(config.segment_budget_bytes) / double(total);
@@ -192,7 +197,7 @@ void BM_trace(benchmark::State& state) {
 }  // namespace
 
 BENCHMARK(BM_trace)
-    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6}, {0, 1}})
+    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6, 7, 8}, {0, 1}})
     ->ArgNames({"scene", "tracer", "rays"})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()

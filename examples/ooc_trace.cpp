@@ -131,6 +131,7 @@ int main(int argc, char** argv) {
   std::uint32_t spp = 16, bounces = 5;
   std::uint64_t check_rays = 0;
   std::string triangle_test_name = "watertight";
+  std::uint32_t deferred_treelets = ooc::TracerConfig{}.deferred_treelets;
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
       ->capture_default_str();
   app.add_option("--arena", arena_text, "device arena capacity, e.g. 64MiB, 1.5GiB, 4096")->capture_default_str();
@@ -184,6 +185,10 @@ int main(int argc, char** argv) {
                  "ray/triangle test: watertight (Woop et al. 2013) or fast (Möller–Trumbore, not watertight)")
       ->capture_default_str()
       ->check(CLI::IsMember({"watertight", "fast"}));
+  app.add_option("--defer", deferred_treelets,
+                 "missing treelets a ray may pass over a round before it waits (0: wait at the first, as §6 gives it)")
+      ->capture_default_str()
+      ->check(CLI::Range(0u, ooc::max_deferred_treelets));
   app.add_option("--check", check_rays, "trace this many random rays through Embree too and report the agreement");
   app.add_flag("--validate", validate, "validate the tree (default below 10M triangles)");
   app.add_flag("--no-validate", no_validate, "skip the validation");
@@ -349,6 +354,7 @@ int main(int argc, char** argv) {
       ooc::TracerConfig tracer_config;
       tracer_config.triangle_test =
           triangle_test_name == "fast" ? ooc::TriangleTest::fast : ooc::TriangleTest::watertight;
+      tracer_config.deferred_treelets = deferred_treelets;
       const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(hlbvh);
       const std::uint64_t free = arena.free_bytes();
       // Every treelet a slot when that leaves a quarter of the arena for the rays; else
@@ -408,6 +414,7 @@ int main(int argc, char** argv) {
                      {"height", height},
                      {"bounces", bounces},
                      {"triangle_test", triangle_test_name},
+                     {"deferred_treelets", deferred_treelets},
                      {"seconds_per_frame", spf},
                      {"rays", rays},
                      {"mrays_per_second", seconds > 0 ? double(rays) / seconds * 1e-6 : 0.0},

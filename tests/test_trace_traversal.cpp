@@ -132,7 +132,8 @@ template <class Device>
 std::vector<Hit> trace_on(Device& device, const ooc::Hlbvh& h, const std::vector<Ray>& rays, std::uint64_t budget,
                           ooc::TraceStats* stats = nullptr, ooc::TriangleTest test = ooc::TriangleTest::watertight,
                           std::uint64_t max_batch = 1u << 20, bool preload = true,
-                          ooc::ServeOrder order = ooc::ServeOrder::ascending_id) {
+                          ooc::ServeOrder order = ooc::ServeOrder::ascending_id,
+                          std::uint32_t deferred = ooc::TracerConfig{}.deferred_treelets) {
   // Room for every slot, the top nodes and table, and all rays at once (a shuffled device
   // poisons the whole arena at allocation: no larger than needed).
   ooc::DeviceArena<Device> arena(device, ooc::HlbvhTracer<Device>::everything_bytes(h) + 2 * h.structure_bytes() +
@@ -143,6 +144,7 @@ std::vector<Hit> trace_on(Device& device, const ooc::Hlbvh& h, const std::vector
   config.max_batch_rays = max_batch;
   config.preload_when_fits = preload;
   config.serve_order = order;
+  config.deferred_treelets = deferred;
   ooc::HlbvhTracer<Device> tracer(arena, h, config);
   std::vector<Hit> hits(rays.size());
   tracer.trace(rays.data(), hits.data(), rays.size(), stats);
@@ -273,7 +275,7 @@ TEST_CASE("trace: axis-parallel rays and rays starting on the surface equal a br
   }
 }
 
-TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, thread count and shuffled device") {
+TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, deferral, thread count and shuffled device") {
   const Bunny b;
   const ooc::TriangleView view = b.view();
   const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 2048);
@@ -289,25 +291,30 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, t
     std::uint64_t batch;
     bool preload;
     ooc::ServeOrder order;
+    std::uint32_t deferred;  // large roots a ray may pass over in a round
   };
   const auto by_id = ooc::ServeOrder::ascending_id, by_count = ooc::ServeOrder::most_requested;
-  const std::vector<Case> cases = {{2 * slot + 100, 1u << 20, true, by_id},  // two slots
-                                   {0, 1u << 20, true, by_id},               // everything, preloaded
-                                   {slot, 999, true, by_id},                 // one slot, batches of 999
-                                   {3 * slot, 1000, true, by_count},         // three slots, most requested first
-                                   {0, 1000, false, by_count}};              // everything, by requests
+  const std::uint32_t most = ooc::max_deferred_treelets;
+  const std::vector<Case> cases = {{2 * slot + 100, 1u << 20, true, by_id, 8},  // two slots
+                                   {0, 1u << 20, true, by_id, 8},               // everything, preloaded
+                                   {2 * slot, 1u << 20, true, by_id, 0},        // two slots, suspend at the first
+                                   {slot, 999, true, by_id, 1},                 // one slot, batches of 999
+                                   {3 * slot, 1000, true, by_count, most},      // three slots, most requested first
+                                   {5 * slot, 1000, true, by_id, 0},            // five slots, suspend at the first
+                                   {0, 1000, false, by_count, 3}};              // everything, by requests
   // Every device runs the two-slot and the preloaded case; the first runs them all.
   bool first = true;
   for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
     ooc::CpuSimtDevice device(options);
     for (const Case& c : cases) {
-      if (!first && (c.batch != (1u << 20))) continue;
+      if (!first && c.batch != (1u << 20)) continue;
       CAPTURE(options.threads);
       CAPTURE(options.shuffle);
       CAPTURE(c.budget);
+      CAPTURE(c.deferred);
       ooc::TraceStats stats;
       const std::vector<Hit> got = trace_on(device, h, rays, c.budget, &stats, ooc::TriangleTest::watertight, c.batch,
-                                            c.preload, c.order);
+                                            c.preload, c.order, c.deferred);
       bool same = true;
       for (std::size_t i = 0; i < rays.size(); ++i) same = same && ooc_test::same_hit(expect[i], got[i]);
       CHECK(same);
@@ -381,6 +388,15 @@ TEST_CASE("trace: a budget below the largest segment fails with the minimum; emp
     CHECK(std::string(e.what()).find("at least " + std::to_string(least) + " bytes") != std::string::npos);
   }
   CHECK(arena.used() == 0);  // nothing left behind
+  // More deferred treelets than a ray's list holds is refused by name.
+  {
+    ooc::TracerConfig too_many;
+    too_many.deferred_treelets = ooc::max_deferred_treelets + 1;
+    const std::string named = "deferred_treelets is " + std::to_string(ooc::max_deferred_treelets + 1);
+    CHECK_THROWS_WITH_AS(ooc::HlbvhTracer<ooc::CpuSimtDevice>(arena, h, too_many), doctest::Contains(named.c_str()),
+                         ooc::TraceError);
+  }
+  CHECK(arena.used() == 0);
   // A budget of exactly one slot works.
   config.segment_budget_bytes = least;
   {

@@ -51,6 +51,12 @@ struct TracerConfig {
   /// When every treelet has a slot, upload them all before the first round (one round a
   /// batch instead of one per treelet a ray meets in turn).
   bool preload_when_fits = true;
+  /// Large roots a ray may pass over in a round when their treelets are not resident (their
+  /// requests raised), going on with the rest of its top stack before it suspends; 0
+  /// suspends at the first, as §6 gives it. Passing over uses each round's resident
+  /// treelets fully, so a small budget needs fewer rounds and uploads; hits are the same
+  /// bits either way. Costs 4 device bytes a ray each; at most `max_deferred_treelets`.
+  std::uint32_t deferred_treelets = 8;
 };
 
 /// What one `trace` call did.
@@ -104,6 +110,7 @@ struct TraceRoundKernel {
   std::uint32_t* stack_size;
   std::uint32_t* stacks;
   std::uint32_t stack_stride;
+  std::uint32_t deferred_treelets;  // capacity of each ray's passed-over list
   std::uint64_t n;
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
@@ -129,9 +136,11 @@ struct TraceRoundKernel {
       Hit hit = best[i];
       const RayPrecomputed r = precompute_ray(ray);
       const SegmentTableView& table = segments;
-      // Done (sp == 0) or suspended on a missing treelet (its request raised).
+      std::uint32_t deferred_nodes[max_deferred_treelets];
+      DeferredTreelets deferred{deferred_nodes, deferred_treelets, 0};
+      // Done (sp == 0) or suspended on missing treelets (their requests raised).
       traverse_top<Test>(
-          top_boxes, top_links, stack, stack_t, sp, r, ray.tmin, hit,
+          top_boxes, top_links, stack, stack_t, sp, r, ray.tmin, hit, deferred,
           [&](std::uint32_t k, TreeletView& view, std::uint32_t& first) { return table.find(block, k, view, first); });
       best[i] = hit;
       stack_size[i] = sp;
@@ -151,7 +160,7 @@ class HlbvhTracer {
   /// `config.segment_budget_bytes`; throws TraceError (a budget below one slot: the message
   /// names the least), ArenaOverflow, or std::length_error (a hierarchy too deep).
   HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
-      : arena_(arena), h_(h), config_(config), depths_(checked_depths(h)),
+      : arena_(arena), h_(h), config_(checked_config(config)), depths_(checked_depths(h, config.deferred_treelets)),
         table_(arena, h, config.segment_budget_bytes == 0 ? everything_bytes(h) : config.segment_budget_bytes,
                config.serve_order) {
     top_boxes_ = arena_.template allocate<Aabb>(h.top_boxes.size(), "trace.top_boxes");
@@ -184,7 +193,7 @@ class HlbvhTracer {
   }
   /// Device bytes one ray's buffers take in a batch.
   std::uint64_t bytes_per_ray() const {
-    return sizeof(Ray) + sizeof(Hit) + 4 + 4 * std::uint64_t(top_stack_entries(depths_));
+    return sizeof(Ray) + sizeof(Hit) + 4 + 4 * std::uint64_t(top_stack_entries(depths_, config_.deferred_treelets));
   }
   /// Segment budget that gives every treelet a slot (what `segment_budget_bytes = 0` takes).
   static std::uint64_t everything_bytes(const Hlbvh& h) {
@@ -200,7 +209,7 @@ class HlbvhTracer {
     s.resident_bytes = resident_bytes();
     const TrafficCounts before = arena_.traffic().total();
     const std::uint64_t batch = batch_rays(n);
-    const std::uint32_t stride = top_stack_entries(depths_);
+    const std::uint32_t stride = top_stack_entries(depths_, config_.deferred_treelets);
     Device& device = arena_.device();
     for (std::uint64_t start = 0; start < n; start += batch) {
       const std::uint64_t m = n - start < batch ? n - start : batch;
@@ -240,12 +249,18 @@ class HlbvhTracer {
   }
 
  private:
-  static HlbvhDepths checked_depths(const Hlbvh& h) {
+  static TracerConfig checked_config(const TracerConfig& c) {
+    if (c.deferred_treelets > max_deferred_treelets)
+      throw TraceError("ooc: trace: deferred_treelets is " + std::to_string(c.deferred_treelets) + ", at most " +
+                       std::to_string(max_deferred_treelets));
+    return c;
+  }
+  static HlbvhDepths checked_depths(const Hlbvh& h, std::uint32_t deferred) {
     if (h.primitive_count >= no_hit)
       throw TraceError("ooc: trace: " + std::to_string(h.primitive_count) +
                        " triangles exceed the 32-bit sorted positions of the traversal");
     const HlbvhDepths d = hlbvh_depths(h);
-    check_stack_depths(d);
+    check_stack_depths(d, deferred);
     return d;
   }
 
@@ -271,12 +286,12 @@ class HlbvhTracer {
       using K = detail::TraceRoundKernel<TriangleTest::watertight>;
       device.launch("trace.round", blocks_for(m, K::block_threads),
                     K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
-                      stride, m});
+                      stride, config_.deferred_treelets, m});
     } else {
       using K = detail::TraceRoundKernel<TriangleTest::fast>;
       device.launch("trace.round", blocks_for(m, K::block_threads),
                     K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
-                      stride, m});
+                      stride, config_.deferred_treelets, m});
     }
   }
 

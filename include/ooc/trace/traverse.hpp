@@ -9,14 +9,17 @@
 /// When the top traversal reaches a large root, a `Resolve` callback says whether its
 /// treelet is at hand: if it is, the ray walks the treelet; if not, the large root goes
 /// back on the top stack and the ray suspends (the caller keeps the stack for the next
-/// round).
+/// round). A ray may first pass over a few such large roots (`DeferredTreelets`) and go
+/// on with the rest of its top stack, suspending only when the list is full or the stack
+/// is done: one round then uses every resident treelet the ray needs, not only those
+/// before its first miss.
 ///
 /// Closest hit with a deterministic tie-break: a triangle replaces the best hit when its t
 /// is smaller, or equal with a smaller sorted position. Boxes are culled only when their
 /// entry distance exceeds the best t by more than rounding (`tie_slack`), so the result is
 /// the minimum of (t, sorted position) over every triangle the ray hits in [tmin, tmax]:
-/// the same for any visiting order, any suspension pattern and any slot layout. (The
-/// visiting order is the same anyway: a suspended ray resumes exactly where it stopped.)
+/// the same for any visiting order, any suspension pattern and any slot layout; passed-
+/// over treelets change the order with the residency, never the hit.
 #pragma once
 
 #include <cstdint>
@@ -65,17 +68,33 @@ inline HlbvhDepths hlbvh_depths(const Hlbvh& h) {
   return d;
 }
 
-/// Top-stack entries a suspended ray may hold: one per level descended, plus the large
-/// root pushed back.
-inline std::uint32_t top_stack_entries(const HlbvhDepths& d) { return d.top + 1; }
+/// Most large roots a ray may pass over in one round (`DeferredTreelets::capacity`).
+inline constexpr std::uint32_t max_deferred_treelets = 32;
 
-/// Throws std::length_error when `h` is too deep for the kernels' fixed stacks.
-inline void check_stack_depths(const HlbvhDepths& d) {
-  if (top_stack_entries(d) > max_traversal_stack || d.treelet > max_traversal_stack)
-    throw std::length_error("ooc: trace: the hierarchy is too deep for the traversal stacks (top depth " +
-                            std::to_string(d.top) + ", treelet depth " + std::to_string(d.treelet) + ", at most " +
-                            std::to_string(max_traversal_stack - 1) + ")");
+/// Top-stack entries a suspended ray may hold: one per level descended, plus the large
+/// root pushed back, plus the `deferred` large roots it passed over.
+inline std::uint32_t top_stack_entries(const HlbvhDepths& d, std::uint32_t deferred = 0) {
+  return d.top + 1 + deferred;
 }
+
+/// Throws std::length_error when `h` is too deep for the kernels' fixed stacks with
+/// `deferred` passed-over large roots a ray.
+inline void check_stack_depths(const HlbvhDepths& d, std::uint32_t deferred = 0) {
+  if (top_stack_entries(d, deferred) > max_traversal_stack || d.treelet > max_traversal_stack)
+    throw std::length_error("ooc: trace: the hierarchy is too deep for the traversal stacks (top depth " +
+                            std::to_string(d.top) + ", treelet depth " + std::to_string(d.treelet) + ", " +
+                            std::to_string(deferred) + " deferred treelets; at most " +
+                            std::to_string(max_traversal_stack - 1) + " entries)");
+}
+
+/// The large roots a ray passed over this round because their treelets were not at hand
+/// (requests raised), to go back on its top stack when it suspends. Capacity 0: the ray
+/// suspends at the first one (§6 as the paper gives it).
+struct DeferredTreelets {
+  std::uint32_t* nodes = nullptr;  ///< `capacity` entries: top-node indices of the large roots.
+  std::uint32_t capacity = 0;      ///< At most `max_deferred_treelets`.
+  std::uint32_t count = 0;         ///< Entries used.
+};
 
 /// Boxes are culled beyond the best t times this slack, not at the best t itself: a box's
 /// entry distance and a triangle's t inside it round differently (by a few ulps), and a
@@ -170,19 +189,33 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_
 }
 
 /// Continues the top traversal of a ray from its stack (`stack[0, sp)`, entry distances in
-/// `stack_t`) until the stack is empty (returns true: the ray is done) or a large root's
-/// treelet is not at hand (returns false: the large root is back on the stack, untested).
+/// `stack_t`) until the stack is empty (returns true: the ray is done) or it suspends
+/// (returns false: the large roots whose treelets were not at hand are back on the stack,
+/// untested). A large root not at hand goes on `deferred` while it has room, and the ray
+/// goes on; it suspends when the list is full or the stack is done with the list not empty.
 /// `resolve(k, view, first)` fills treelet k's view and first sorted position and returns
 /// true when it is at hand (the out-of-core tracer raises its request when not).
 template <TriangleTest Test, class Resolve>
 OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* links, std::uint32_t* stack,
                                           float* stack_t, std::uint32_t& sp, const RayPrecomputed& r, float tmin,
-                                          Hit& best, Resolve&& resolve) {
+                                          Hit& best, DeferredTreelets& deferred, Resolve&& resolve) {
+  // Suspends the ray: the passed-over large roots go back on its stack, the first met on
+  // top (nearest along the ray's path so far, so popped first next round).
+  auto suspend = [&]() {
+    for (std::uint32_t j = deferred.count; j-- > 0;) {
+      OOC_ASSERT(sp < max_traversal_stack);
+      stack[sp] = deferred.nodes[j];
+      stack_t[sp] = untested_entry;
+      ++sp;
+    }
+    deferred.count = 0;
+    return false;
+  };
   for (;;) {
     // Pop an entry that may still hold a closer hit; test its box if nobody did.
     std::uint32_t node;
     for (;;) {
-      if (sp == 0) return true;
+      if (sp == 0) return deferred.count == 0 ? true : suspend();
       --sp;
       const float entry = stack_t[sp];
       if (entry > cull_distance(best.t)) continue;
@@ -202,11 +235,15 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
       TreeletView view;
       std::uint32_t first = 0;
       if (!resolve(link.index, view, first)) {
+        if (deferred.count < deferred.capacity) {
+          deferred.nodes[deferred.count++] = node;
+          break;  // pass over it: pop the next entry
+        }
         OOC_ASSERT(sp < max_traversal_stack);
         stack[sp] = node;
         stack_t[sp] = untested_entry;
         ++sp;
-        return false;
+        return suspend();
       }
       traverse_treelet<Test>(view, first, r, tmin, best);
       break;
@@ -240,7 +277,8 @@ class HlbvhInCore {
     stack[0] = 0;
     stack_t[0] = untested_entry;
     const Hlbvh& h = h_;
-    traverse_top<Test>(h.top_boxes.data(), h.top_links.data(), stack, stack_t, sp, r, ray.tmin, best,
+    DeferredTreelets none;  // every treelet is at hand
+    traverse_top<Test>(h.top_boxes.data(), h.top_links.data(), stack, stack_t, sp, r, ray.tmin, best, none,
                        [&h](std::uint32_t k, TreeletView& view, std::uint32_t& first) {
                          view = h.treelet(k);
                          first = std::uint32_t(h.treelets[k].first_primitive);
