@@ -634,8 +634,11 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   // each bucket is sorted by the digits below in the cache, one block a bucket. Taken
   // when the largest bucket fits the bound; skewed keys (one digit holding most items)
   // take the LSD path instead, having paid one extra upsweep for the look.
+  // The average bucket counts only the top digit's values below its highest varying bit
+  // (60-bit codes in 64-bit keys: 16 buckets, not 256).
   const int top_shift = shifts[digit_count - 1];
-  const int top_bits = end_bit - top_shift < int(radix_bits) ? end_bit - top_shift : int(radix_bits);
+  int top_bits = 0;
+  while (top_bits < int(radix_bits) && (varying >> top_shift >> top_bits) != 0) ++top_bits;
   if (digit_count > 1 && (n >> top_bits) >= radix_msd_min_bucket_items) {
     upsweep_and_scan(keys, top_shift);
     device.launch("radix_sort.largest", 1, RadixLargestDigitKernel{histogram, tiles, n, largest_out});
