@@ -3,7 +3,10 @@
 //
 //   BM_trace/scene/tracer/rays
 //     scene   0 = the bunny (69,451 triangles, framed from outside), 1 = builtin:shelves with
-//             58 bunnies (4.0M triangles, the room's own camera)
+//             58 bunnies (4.0M triangles, the room's own camera); 2 = scene 1's triangles
+//             and rays with the hierarchy a renderer would pick: SAH treelets (16 bins),
+//             the SAH top and leaves of up to 2 triangles (build_hlbvh; 1 and 0 take the
+//             paper's radix tree, leaf size 1)
 //     tracer  0 = Embree rtcIntersect1 (RTC_BUILD_QUALITY_HIGH, OpenMP over rays)
 //             1 = ooc host in-core (HlbvhInCore, OpenMP over rays: the traversal alone)
 //             2 = ooc out-of-core tracer on the CPU SIMT device, budget = every treelet (in-core)
@@ -18,8 +21,10 @@
 // Counters: rays/s (the Mrays/s figure), x_embree (this rate over Embree's on the same rays,
 // Embree timed again right before each run), rounds, segment uploads and bytes up per frame (one frame =
 // one call over all rays; treelets stay resident from frame to frame, as in a render),
-// resident device bytes. Hierarchies: the reference tree (leaf size 1) in the HLBVH layout
-// at the paper's large-root threshold (16384), built once per process.
+// resident device bytes. Hierarchies (built once per process): scenes 0 and 1 the
+// reference tree (leaf size 1) in the HLBVH layout at the paper's large-root threshold
+// (16384), which is what the out-of-core build emits; scene 2 the out-of-core build's
+// SAH options (issue 8).
 #include <benchmark/benchmark.h>
 
 #include <omp.h>
@@ -83,15 +88,23 @@ const BenchScene& scene_of(std::int64_t which) {
     s.camera = ooc::frame_scene(s.scene.bounds(), float(width) / float(height));
   } else {
     const std::string spec = "builtin:shelves:copies=58";
-    s.name = "shelves-4M";
+    s.name = which == 1 ? "shelves-4M" : "shelves-4M-sah";
     s.scene = ooc::load_scene(spec).scene;
     const ooc::ProceduralPlan plan = ooc::plan_procedural(spec);
     s.camera.eye = plan.eye;
     s.camera.target = plan.target;
     s.camera.fov_y = 50.0f;
   }
-  // The hierarchy: reference input, tree and layout (what the out-of-core build equals).
-  {
+  if (which == 2) {
+    ooc::CpuSimtDevice device;
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 8 * s.scene.bytes());
+    ooc::HlbvhBuildConfig config;
+    config.treelet_sah_bins = 16;
+    config.top_sah = true;
+    config.leaf_size = 2;
+    s.hlbvh = ooc::build_hlbvh(arena, s.scene, config);
+  } else {
+    // The reference input, tree and layout (what the out-of-core build equals).
     const ooc::ReferenceInput in = ooc::prepare_reference_input(s.scene.view());
     const ooc::BvhTree tree = ooc::build_reference_tree(in.codes, in.boxes);
     const std::vector<std::uint32_t> ids(in.triangles.begin(), in.triangles.end());
@@ -198,6 +211,7 @@ void BM_trace(benchmark::State& state) {
 
 BENCHMARK(BM_trace)
     ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6, 7, 8}, {0, 1}})
+    ->ArgsProduct({{2}, {0, 1, 2, 3, 4}, {0, 1}})
     ->ArgNames({"scene", "tracer", "rays"})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()

@@ -30,6 +30,13 @@
 #define OOC_FORCE_INLINE inline __attribute__((always_inline))
 #endif
 
+#if defined(__CUDA_ARCH__)
+#define OOC_PREFETCH(address) ((void)(address))
+#else
+/// Hints that `address` will be read soon (a traversal's next nodes); no effect on results.
+#define OOC_PREFETCH(address) __builtin_prefetch(address)
+#endif
+
 /// Checks a precondition that, when broken, means a bug in ooc itself (never bad input:
 /// bad input raises an error with a message). Active in every build type, because a
 /// corrupted tree is worse than a slower one; cheap checks only.
