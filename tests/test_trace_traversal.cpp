@@ -302,11 +302,13 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
                                    {3 * slot, 1000, true, by_count, most},      // three slots, most requested first
                                    {5 * slot, 1000, true, by_id, 0},            // five slots, suspend at the first
                                    {0, 1000, false, by_count, 3}};              // everything, by requests
-  // Every device runs the two-slot and the preloaded case; the first runs them all.
+  // Every device runs the cases of whole batches; the first runs them all.
   bool first = true;
+  std::vector<std::uint64_t> rounds(cases.size(), 0);
   for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
     ooc::CpuSimtDevice device(options);
-    for (const Case& c : cases) {
+    for (std::size_t k = 0; k < cases.size(); ++k) {
+      const Case& c = cases[k];
       if (!first && c.batch != (1u << 20)) continue;
       CAPTURE(options.threads);
       CAPTURE(options.shuffle);
@@ -321,9 +323,14 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
       if (c.budget != 0) CHECK(stats.rounds > stats.batches);
       if (c.budget == 0 && c.preload) CHECK(stats.rounds == stats.batches);
       CHECK(stats.segment_bytes_up <= stats.bytes_up);
+      if (first) rounds[k] = stats.rounds;
     }
     first = false;
   }
+  // With the same two slots, passing over missing treelets takes fewer rounds than waiting
+  // at the first (a fixed input: the rounds are deterministic).
+  MESSAGE("two slots: ", rounds[0], " rounds passing over up to 8 treelets, ", rounds[2], " waiting at the first");
+  CHECK(rounds[0] < rounds[2]);
 }
 
 TEST_CASE("trace: the segment table serves requests in rounds and keeps segments across calls") {

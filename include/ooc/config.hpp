@@ -30,7 +30,7 @@
 #define OOC_FORCE_INLINE inline __attribute__((always_inline))
 #endif
 
-#if defined(__CUDA_ARCH__)
+#if defined(__CUDA_ARCH__) || defined(_MSC_VER)
 #define OOC_PREFETCH(address) ((void)(address))
 #else
 /// Hints that `address` will be read soon (a traversal's next nodes); no effect on results.

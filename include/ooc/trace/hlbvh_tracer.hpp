@@ -6,18 +6,20 @@
 ///
 /// A trace runs in rounds. Each round one kernel launch continues every active ray from
 /// its top stack (traverse.hpp); a ray that reaches a large root whose treelet is not in
-/// a slot pushes the large root back on its top stack, raises the treelet's request bit
-/// and stops for this round, still active. Between rounds the host serves the requests
+/// a slot raises the treelet's request bit and passes over it (up to
+/// `TracerConfig::deferred_treelets` of them), then stops for this round, still active,
+/// with those large roots back on its top stack. Between rounds the host serves the requests
 /// that fit (segment_table.hpp: ascending treelet id, clock eviction), one copy a segment,
 /// and updates the table. Every active ray ends a round with a request raised, so a round
 /// that raises none ends the batch: every top stack is empty. Each round with requests
 /// serves at least one, whose rays advance, so rounds are bounded; `max_rounds` is a last
-/// resort. Hits are bit-identical for any budget, slot order, thread count and request
-/// order: the closest hit is the minimum of (t, sorted position) over the triangles hit.
+/// resort. Hits are bit-identical for any budget, slot order, thread count, request
+/// order and deferral: the closest hit is the minimum of (t, sorted position) over the
+/// triangles hit.
 ///
 /// Rays go to the device in batches that fit the arena beside the tracer's resident data
 /// (`TracerConfig::max_batch_rays` at most): a ray, its best hit (32 bytes each), its top
-/// stack (4 bytes an entry, the top depth + 1 entries) and its stack size. Hits come back
+/// stack (4 bytes an entry, the top depth + 1 + `deferred_treelets` entries) and its stack size. Hits come back
 /// with the sorted position mapped to the scene triangle id on the host (`triangle_ids`
 /// is not needed on the device).
 #pragma once
@@ -55,7 +57,8 @@ struct TracerConfig {
   /// requests raised), going on with the rest of its top stack before it suspends; 0
   /// suspends at the first, as §6 gives it. Passing over uses each round's resident
   /// treelets fully, so a small budget needs fewer rounds and uploads; hits are the same
-  /// bits either way. Costs 4 device bytes a ray each; at most `max_deferred_treelets`.
+  /// bits either way. Costs 4 device bytes a ray each; at most `max_deferred_treelets`,
+  /// and lowered to what the stacks leave beside a top tree deeper than 119 levels.
   std::uint32_t deferred_treelets = 8;
 };
 
@@ -142,6 +145,7 @@ struct TraceRoundKernel {
       traverse_top<Test>(
           top_boxes, top_links, stack, stack_t, sp, r, ray.tmin, hit, deferred,
           [&](std::uint32_t k, TreeletView& view, std::uint32_t& first) { return table.find(block, k, view, first); });
+      OOC_ASSERT(sp <= stack_stride);
       best[i] = hit;
       stack_size[i] = sp;
       for (std::uint32_t s = 0; s < sp; ++s) saved[s] = stack[s];
@@ -160,7 +164,7 @@ class HlbvhTracer {
   /// `config.segment_budget_bytes`; throws TraceError (a budget below one slot: the message
   /// names the least), ArenaOverflow, or std::length_error (a hierarchy too deep).
   HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
-      : arena_(arena), h_(h), config_(checked_config(config)), depths_(checked_depths(h, config.deferred_treelets)),
+      : arena_(arena), h_(h), depths_(checked_depths(h)), config_(checked_config(config, depths_)),
         table_(arena, h, config.segment_budget_bytes == 0 ? everything_bytes(h) : config.segment_budget_bytes,
                config.serve_order) {
     top_boxes_ = arena_.template allocate<Aabb>(h.top_boxes.size(), "trace.top_boxes");
@@ -249,18 +253,21 @@ class HlbvhTracer {
   }
 
  private:
-  static TracerConfig checked_config(const TracerConfig& c) {
+  /// The options with `deferred_treelets` checked and lowered to the stacks' room.
+  static TracerConfig checked_config(TracerConfig c, const HlbvhDepths& d) {
     if (c.deferred_treelets > max_deferred_treelets)
       throw TraceError("ooc: trace: deferred_treelets is " + std::to_string(c.deferred_treelets) + ", at most " +
                        std::to_string(max_deferred_treelets));
+    const std::uint32_t room = max_traversal_stack - top_stack_entries(d);
+    c.deferred_treelets = c.deferred_treelets < room ? c.deferred_treelets : room;
     return c;
   }
-  static HlbvhDepths checked_depths(const Hlbvh& h, std::uint32_t deferred) {
+  static HlbvhDepths checked_depths(const Hlbvh& h) {
     if (h.primitive_count >= no_hit)
       throw TraceError("ooc: trace: " + std::to_string(h.primitive_count) +
                        " triangles exceed the 32-bit sorted positions of the traversal");
     const HlbvhDepths d = hlbvh_depths(h);
-    check_stack_depths(d, deferred);
+    check_stack_depths(d);
     return d;
   }
 
@@ -297,8 +304,8 @@ class HlbvhTracer {
 
   DeviceArena<Device>& arena_;
   const Hlbvh& h_;
-  TracerConfig config_;
   HlbvhDepths depths_;
+  TracerConfig config_;
   SegmentTable<Device> table_;
   DeviceSpan<Aabb> top_boxes_{};
   DeviceSpan<NodeLink> top_links_{};

@@ -82,9 +82,9 @@ inline std::uint32_t top_stack_entries(const HlbvhDepths& d, std::uint32_t defer
 inline void check_stack_depths(const HlbvhDepths& d, std::uint32_t deferred = 0) {
   if (top_stack_entries(d, deferred) > max_traversal_stack || d.treelet > max_traversal_stack)
     throw std::length_error("ooc: trace: the hierarchy is too deep for the traversal stacks (top depth " +
-                            std::to_string(d.top) + ", treelet depth " + std::to_string(d.treelet) + ", " +
-                            std::to_string(deferred) + " deferred treelets; at most " +
-                            std::to_string(max_traversal_stack - 1) + " entries)");
+                            std::to_string(d.top) + " + 1 + " + std::to_string(deferred) +
+                            " deferred treelets and treelet depth " + std::to_string(d.treelet) + " must each be at most " +
+                            std::to_string(max_traversal_stack) + ")");
 }
 
 /// The large roots a ray passed over this round because their treelets were not at hand
@@ -118,6 +118,7 @@ OOC_HD OOC_FORCE_INLINE void prefetch_children(const Aabb* boxes, const NodeLink
   OOC_PREFETCH(boxes + node.index);
   OOC_PREFETCH(reinterpret_cast<const char*>(boxes + node.index) + 2 * sizeof(Aabb) - 1);  // a pair may cross a line
   OOC_PREFETCH(links + node.index);
+  OOC_PREFETCH(reinterpret_cast<const char*>(links + node.index) + 2 * sizeof(NodeLink) - 1);
 }
 
 /// Ordered descent from the inner node whose children are `left` and `left + 1`: both
@@ -244,7 +245,7 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
         if (descend_nearer(boxes, links, link.index, r, tmin, best, stack, stack_t, sp, node, link)) continue;
         break;  // neither child: pop
       }
-      // A large root: walk its treelet if at hand, else suspend on it.
+      // A large root: walk its treelet if at hand, else pass over it or suspend on it.
       TreeletView view;
       std::uint32_t first = 0;
       if (!resolve(link.index, view, first)) {
