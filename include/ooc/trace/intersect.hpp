@@ -50,11 +50,9 @@ OOC_HD constexpr float rounding_gamma(int n) {
 struct BoxRay {
   Vec3f origin;    ///< Ray origin.
   Vec3f inverse;   ///< 1 / direction, per axis; ±inf (the direction's sign) for a zero component.
-  /// Index of each axis's near bound in a box read as 6 floats (lo.x, lo.y, lo.z, hi.x,
-  /// hi.y, hi.z): `axis + 3` where the direction's sign bit is set, else `axis`; the far
-  /// bound is at `far[axis]`. Ray-constant offsets spare a select per bound in the loop.
-  int near[3];
-  int far[3];   ///< Index of each axis's far bound (the other one).
+  /// Per axis: the direction's sign bit is set, so the box's `hi` is the near bound and
+  /// `lo` the far one (else the other way round).
+  bool negative[3];
 };
 
 /// The slab-test values of `ray`.
@@ -63,11 +61,9 @@ OOC_HD inline BoxRay make_box_ray(const Ray& ray) {
   r.origin = ray.origin;
   // 1 / ±0 is ±inf in IEEE arithmetic, which is what the slab test wants (Ize §3).
   r.inverse = {1.0f / ray.direction.x, 1.0f / ray.direction.y, 1.0f / ray.direction.z};
-  const bool neg[3] = {std::signbit(ray.direction.x), std::signbit(ray.direction.y), std::signbit(ray.direction.z)};
-  for (int a = 0; a < 3; ++a) {
-    r.near[a] = neg[a] ? a + 3 : a;
-    r.far[a] = neg[a] ? a : a + 3;
-  }
+  r.negative[0] = std::signbit(ray.direction.x);
+  r.negative[1] = std::signbit(ray.direction.y);
+  r.negative[2] = std::signbit(ray.direction.z);
   return r;
 }
 
@@ -77,14 +73,15 @@ OOC_HD inline BoxRay make_box_ray(const Ray& ray) {
 /// from 0 * inf (the ray lies in a slab's plane) is ignored, i.e. counts as inside.
 OOC_HD OOC_FORCE_INLINE bool intersect_box(const BoxRay& r, const Aabb& box, float tmin, float tmax, float& tnear) {
   constexpr float far_scale = 1.0f + 2.0f * rounding_gamma(3);
-  float b[6];
-  std::memcpy(b, &box, sizeof b);  // the box as 6 floats, without type punning
-  const float x0 = (b[r.near[0]] - r.origin.x) * r.inverse.x;
-  const float x1 = (b[r.far[0]] - r.origin.x) * r.inverse.x * far_scale;
-  const float y0 = (b[r.near[1]] - r.origin.y) * r.inverse.y;
-  const float y1 = (b[r.far[1]] - r.origin.y) * r.inverse.y * far_scale;
-  const float z0 = (b[r.near[2]] - r.origin.z) * r.inverse.z;
-  const float z1 = (b[r.far[2]] - r.origin.z) * r.inverse.z * far_scale;
+  // Both slabs' distances, then the near and far one by the direction's sign: selects of
+  // values already in registers, where picking the bounds first indexed the box through
+  // memory (4M triangles: 14-18 % more rays a second on the radix tree, same bits).
+  const float lx = (box.lo.x - r.origin.x) * r.inverse.x, hx = (box.hi.x - r.origin.x) * r.inverse.x;
+  const float ly = (box.lo.y - r.origin.y) * r.inverse.y, hy = (box.hi.y - r.origin.y) * r.inverse.y;
+  const float lz = (box.lo.z - r.origin.z) * r.inverse.z, hz = (box.hi.z - r.origin.z) * r.inverse.z;
+  const float x0 = r.negative[0] ? hx : lx, x1 = (r.negative[0] ? lx : hx) * far_scale;
+  const float y0 = r.negative[1] ? hy : ly, y1 = (r.negative[1] ? ly : hy) * far_scale;
+  const float z0 = r.negative[2] ? hz : lz, z1 = (r.negative[2] ? lz : hz) * far_scale;
   // Written `candidate > current ? candidate : current`: a NaN candidate loses.
   float tn = tmin, tf = tmax;
   tn = x0 > tn ? x0 : tn;
