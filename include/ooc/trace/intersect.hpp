@@ -75,7 +75,7 @@ OOC_HD OOC_FORCE_INLINE bool intersect_box(const BoxRay& r, const Aabb& box, flo
   constexpr float far_scale = 1.0f + 2.0f * rounding_gamma(3);
   // Both slabs' distances, then the near and far one by the direction's sign: selects of
   // values already in registers, where picking the bounds first indexed the box through
-  // memory (4M triangles: 14-18 % more rays a second on the radix tree, same bits).
+  // memory (4M triangles: 5-15 % more rays a second on the radix tree, same bits).
   const float lx = (box.lo.x - r.origin.x) * r.inverse.x, hx = (box.hi.x - r.origin.x) * r.inverse.x;
   const float ly = (box.lo.y - r.origin.y) * r.inverse.y, hy = (box.hi.y - r.origin.y) * r.inverse.y;
   const float lz = (box.lo.z - r.origin.z) * r.inverse.z, hz = (box.hi.z - r.origin.z) * r.inverse.z;
@@ -137,7 +137,7 @@ struct RayPrecomputed {
 OOC_HD inline RayPrecomputed precompute_ray(const Ray& ray) {
   return RayPrecomputed{make_box_ray(ray), make_watertight_ray(ray), ray.direction};
 }
-static_assert(sizeof(Aabb) == 6 * sizeof(float) && sizeof(Vec3f) == 3 * sizeof(float), "boxes read as float arrays");
+static_assert(sizeof(Vec3f) == 3 * sizeof(float), "corners read as float arrays");
 
 /// A ray/triangle hit: distance and the barycentric weights of the second and third
 /// corners (u, v), as `Hit` stores them.
