@@ -2,6 +2,7 @@
 /// The device layer: kernels, the CPU SIMT back end, block and device primitives.
 #pragma once
 
+#include "ooc/device/block_radix_sort.hpp"
 #include "ooc/device/block_reduce.hpp"
 #include "ooc/device/block_scan.hpp"
 #include "ooc/device/block_vote.hpp"

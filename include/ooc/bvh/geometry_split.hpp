@@ -11,10 +11,13 @@
 ///   sorted position.
 /// - STI = the sorted triangle indices at TIP, through paging; VI = their three vertex
 ///   indices from the scene's index buffer, through paging.
-/// - Keys (root << vertex bits | vertex) with the corner slot as value are radix-sorted; head flags
-///   VH mark each key unlike its predecessor, and their exclusive scan SVH numbers the
-///   round's distinct (root, vertex) pairs. A root's first key is a head, so the SVH there
-///   is the root's vertex base, and a corner's local index is its pair number minus it.
+/// - The (root, vertex) keys of Figure 8 are sorted with the corner as value; head flags VH
+///   mark each key unlike its predecessor, and their scan SVH numbers the distinct pairs,
+///   so a corner's local index is its key's number within its root. The roots' corners are
+///   contiguous and in root order already, so the sort is segmented: one block a root sorts
+///   the root's vertex ids in the cache (`block_radix_sort`) and scans its own VH, which is
+///   the order and the numbers the global sort of (root << 32 | vertex) gives, without its
+///   passes through memory. A scan of the roots' distinct counts gives their vertex bases.
 /// - The distinct vertices come from the scene's vertex buffer through paging.
 /// The result stays in the arena for stage 3b (hlbvh_builder.hpp), which writes it back
 /// with the treelets. Kernel-side work is identical on every device, so the local buffers
@@ -27,7 +30,8 @@
 #include <vector>
 
 #include "ooc/config.hpp"
-#include "ooc/device/device_radix_sort.hpp"
+#include "ooc/device/block_radix_sort.hpp"
+#include "ooc/device/block_scan.hpp"
 #include "ooc/device/device_scan.hpp"
 #include "ooc/device/device_segmented_scan.hpp"
 #include "ooc/device/kernel.hpp"
@@ -123,129 +127,115 @@ OOC_HD inline std::uint32_t root_of_slot(const std::uint32_t* first_slot, std::u
   return std::uint32_t(lo);
 }
 
-/// Keys (root << vertex_bits | vertex) and values (corner slot 3k + c). The root sits
-/// just above the bits the scene's vertex ids need, not at bit 32, so that the sort runs
-/// over the bits the keys use (fewer passes) and orders them the same.
-struct VertexKeysKernel {
-  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  const std::uint32_t* first_slot;
-  const TriangleIndices* vi;
-  std::uint64_t* keys;
-  std::uint32_t* values;
-  std::uint64_t roots;
-  std::uint64_t slots;
-  std::uint32_t vertex_bits;  ///< Bits of the largest vertex id (`vertex_key_bits`).
+/// Kernel: the vertex deduplication of one root a block (Figure 8's keys, sort, VH and
+/// SVH, segmented by root). Block r writes its root's corners' scene vertex ids, less the
+/// root's least id, as keys and their corner numbers within the root as values, sorts them
+/// stably (`block_radix_sort`, in the cache), marks each key unlike its predecessor (VH)
+/// and scans the marks in the block (SVH): each corner's local index is its key's number,
+/// and the distinct ids go in order to the front of the root's run of `unique`;
+/// `distinct[r]` is their count.
+struct DedupRootVerticesKernel {
+  static constexpr std::uint32_t block_threads = detail::radix_block_threads;  ///< Threads per block.
+  /// Shared storage: the sort's counters, the VH scan, each thread's id range.
+  struct Shared {
+    BlockRadixSortStorage<block_threads> sort;           ///< The sort's counters.
+    BlockScanStorage<std::uint32_t, block_threads> scan;  ///< Heads a thread, then its first number.
+    std::uint32_t lo[block_threads];                     ///< Least id of the thread's corners.
+    std::uint32_t hi[block_threads];                     ///< Largest id of the thread's corners.
+  };
+  const std::uint32_t* first_slot;  ///< R + 1: root r's triangles are slots [first_slot[r], first_slot[r + 1]).
+  const TriangleIndices* vi;        ///< M: each slot's scene vertex ids.
+  std::uint32_t* keys;              ///< 3M: the ids less the root's least, sorted root by root.
+  std::uint32_t* values;            ///< 3M: the corners within the root, in the keys' order.
+  std::uint32_t* unique;            ///< 3M: the sort's double buffer, then each root's distinct ids first.
+  std::uint32_t* values_alt;        ///< 3M: the sort's double buffer for the values.
+  std::uint32_t* local_indices;     ///< Out, 3M: per corner, its vertex within its root.
+  std::uint32_t* distinct;          ///< Out, R: each root's distinct vertices.
+
   template <class Block>
-  OOC_HD void operator()(Block& block, NoShared&) const {
+  OOC_HD void operator()(Block& block, Shared& shared) const {
+    const std::uint64_t r = block.index();
+    const std::uint64_t slot0 = first_slot[r], base = 3 * slot0;
+    const std::uint32_t m = std::uint32_t(3 * (first_slot[r + 1] - slot0));
+    std::uint32_t* k = keys + base;
+    std::uint32_t* v = values + base;
+    // The keys are the ids less the root's least one: the sort then runs over the bits of
+    // the root's id range alone (a root within one mesh of 36K vertices: two passes).
     block.phase([&](std::uint32_t t) {
-      const std::uint64_t k = block.global_thread(t);
-      if (k >= slots) return;
-      const std::uint64_t root = root_of_slot(first_slot, roots, k);
-      for (std::uint32_t c = 0; c < 3; ++c) {
-        keys[3 * k + c] = (root << vertex_bits) | vi[k].v[c];
-        values[3 * k + c] = std::uint32_t(3 * k + c);
+      const ThreadShare s = thread_share(t, block_threads, m / 3);
+      std::uint32_t lo = 0xFFFFFFFFu, hi = 0;
+      for (std::uint64_t i = s.begin; i < s.end; ++i)
+        for (std::uint32_t c = 0; c < 3; ++c) {
+          const std::uint32_t id = vi[slot0 + i].v[c];
+          lo = id < lo ? id : lo;
+          hi = id > hi ? id : hi;
+        }
+      shared.lo[t] = lo;
+      shared.hi[t] = hi;
+    });
+    std::uint32_t lo = 0xFFFFFFFFu, hi = 0;
+    for (std::uint32_t t = 0; t < block_threads; ++t) {
+      lo = shared.lo[t] < lo ? shared.lo[t] : lo;
+      hi = shared.hi[t] > hi ? shared.hi[t] : hi;
+    }
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, m / 3);
+      for (std::uint64_t i = s.begin; i < s.end; ++i)
+        for (std::uint32_t c = 0; c < 3; ++c) {
+          k[3 * i + c] = vi[slot0 + i].v[c] - lo;
+          v[3 * i + c] = std::uint32_t(3 * i + c);
+        }
+    });
+    const std::uint32_t range = hi - lo;
+    const std::uint32_t varying = range == 0 ? 0u : 0xFFFFFFFFu >> (count_leading_zeros64(range) - 32);  // bits below range's top
+    block_radix_sort(block, shared.sort, k, v, unique + base, values_alt + base, m, false, 0, 4, varying);
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, m);
+      std::uint32_t heads = 0;
+      for (std::uint64_t i = s.begin; i < s.end; ++i) heads += (i == 0 || k[i] != k[i - 1]) ? 1u : 0u;
+      shared.scan.items[t] = heads;
+    });
+    const std::uint32_t total = block_exclusive_scan(block, shared.scan, Plus{}, 0u);
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, m);
+      std::uint32_t number = shared.scan.items[t];  // SVH: distinct keys before the share
+      for (std::uint64_t i = s.begin; i < s.end; ++i) {
+        if (i == 0 || k[i] != k[i - 1]) unique[base + number++] = k[i] + lo;
+        local_indices[base + v[i]] = number - 1;
       }
+      if (t == 0) distinct[r] = total;
     });
   }
 };
 
-/// VH: 1 where a sorted key differs from its predecessor.
-struct VertexHeadsKernel {
-  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  const std::uint64_t* keys;
-  std::uint32_t* vh;
-  std::uint64_t n;
-  template <class Block>
-  OOC_HD void operator()(Block& block, NoShared&) const {
-    block.phase([&](std::uint32_t t) {
-      const std::uint64_t j = block.global_thread(t);
-      if (j < n) vh[j] = (j == 0 || keys[j] != keys[j - 1]) ? 1u : 0u;
-    });
-  }
-};
-
-/// Each root's vertex base: the SVH of its first key (a head); the last entry is the total.
-struct VertexBaseKernel {
-  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  const std::uint32_t* first_slot;
-  const std::uint32_t* svh;
-  std::uint32_t* vertex_base;
-  std::uint64_t roots;
-  std::uint32_t total;
-  template <class Block>
-  OOC_HD void operator()(Block& block, NoShared&) const {
-    block.phase([&](std::uint32_t t) {
-      const std::uint64_t r = block.global_thread(t);
-      if (r < roots) vertex_base[r] = svh[3 * std::uint64_t(first_slot[r])];
-      if (r == roots) vertex_base[r] = total;
-    });
-  }
-};
-
-/// Local index of each corner: its pair number minus its root's vertex base.
-struct LocalIndicesKernel {
-  static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  const std::uint64_t* keys;
-  const std::uint32_t* values;
-  const std::uint32_t* vh;
-  const std::uint32_t* svh;
-  const std::uint32_t* vertex_base;
-  std::uint32_t* local_indices;
-  std::uint64_t n;
-  std::uint32_t vertex_bits;  ///< The keys' vertex bits (see VertexKeysKernel).
-  template <class Block>
-  OOC_HD void operator()(Block& block, NoShared&) const {
-    block.phase([&](std::uint32_t t) {
-      const std::uint64_t j = block.global_thread(t);
-      if (j >= n) return;
-      const std::uint32_t pair = svh[j] + vh[j] - 1;
-      local_indices[values[j]] = pair - vertex_base[keys[j] >> vertex_bits];
-    });
-  }
-};
-
-/// The distinct vertices, through paging: head j loads its vertex into slot SVH[j].
+/// Kernel: the distinct vertices of one root a block, through paging: root r's i-th
+/// distinct id (`unique`) loads into slot `vertex_base[r] + i`.
 struct LoadLocalVerticesKernel {
   static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
-  const std::uint64_t* keys;
-  const std::uint32_t* vh;
-  const std::uint32_t* svh;
-  PagedView<Vec3f> positions;
-  Vec3f* local_vertices;
-  std::uint32_t* status;
-  std::uint64_t n;
-  std::uint32_t vertex_bits;  ///< The keys' vertex bits (see VertexKeysKernel).
+  const std::uint32_t* first_slot;   ///< R + 1 (see DedupRootVerticesKernel).
+  const std::uint32_t* unique;       ///< 3M: each root's distinct ids first.
+  const std::uint32_t* distinct;     ///< R: their counts.
+  const std::uint32_t* vertex_base;  ///< R + 1: each root's first vertex slot.
+  PagedView<Vec3f> positions;        ///< The scene's vertex buffer.
+  Vec3f* local_vertices;             ///< Out: the round's vertices, root by root.
+  std::uint32_t* status;             ///< Round-driver flags, one a corner.
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
+    const std::uint64_t r = block.index();
+    const std::uint64_t base = 3 * std::uint64_t(first_slot[r]);
+    const std::uint64_t m = 3 * std::uint64_t(first_slot[r + 1]) - base, d = distinct[r];
+    Vec3f* out = local_vertices + vertex_base[r];
     block.phase([&](std::uint32_t t) {
-      const std::uint64_t j = block.global_thread(t);
-      if (j >= n || status[j] == 0) return;
-      if (vh[j] == 0) {
+      const ThreadShare s = thread_share(t, block_threads, m);
+      for (std::uint64_t i = s.begin; i < s.end; ++i) {
+        const std::uint64_t j = base + i;
+        if (status[j] == 0) continue;
+        if (i < d && !positions.read(block, unique[j], std::uint32_t(j), out[i])) continue;
         status[j] = 0;
-        return;
       }
-      Vec3f p;
-      if (!positions.read(block, keys[j] & ((std::uint64_t(1) << vertex_bits) - 1), std::uint32_t(j), p)) return;
-      local_vertices[svh[j]] = p;
-      status[j] = 0;
     });
   }
 };
-
-/// Bits of the key's root part for R roots.
-inline int root_key_bits(std::uint64_t roots) {
-  int bits = 0;
-  while (bits < 32 && (std::uint64_t(1) << bits) < roots) ++bits;
-  return bits;
-}
-
-/// Bits of the key's vertex part for a scene of `vertices` vertices (ids below it; at
-/// least 1, at most 32).
-inline std::uint32_t vertex_key_bits(std::uint64_t vertices) {
-  std::uint32_t bits = 1;
-  while (bits < 32 && (std::uint64_t(1) << bits) < vertices) ++bits;
-  return bits;
-}
 
 }  // namespace detail
 
@@ -269,11 +259,9 @@ inline std::uint64_t geometry_pool_slots(std::uint64_t pool_bytes, std::uint64_t
 }
 
 namespace detail {
-/// Temporary bytes of the round's scans and sort.
+/// Temporary bytes of the round's scans.
 inline std::uint64_t geometry_temp_bytes(std::uint64_t m, std::uint64_t r) {
-  return std::max<std::uint64_t>({device_scan_temp_bytes<std::uint32_t>(3 * m), device_scan_temp_bytes<std::uint32_t>(r),
-                                  device_segmented_scan_temp_bytes<std::uint32_t>(m),
-                                  device_radix_sort_temp_bytes<std::uint64_t, std::uint32_t>(3 * m)});
+  return std::max<std::uint64_t>(device_scan_temp_bytes<std::uint32_t>(r), device_segmented_scan_temp_bytes<std::uint32_t>(m));
 }
 }  // namespace detail
 
@@ -287,15 +275,16 @@ std::uint64_t geometry_kept_bytes(std::uint64_t m, std::uint64_t r) {
 }
 
 /// Arena bytes a stage 3a round of M triangles over R roots takes at its peak, beside the
-/// pools: what it keeps and its temporaries (root firsts, heads, TIP, STI, VI, keys,
-/// values, VH, SVH, scan and sort space, the round driver's flags).
+/// pools: what it keeps and its temporaries (root firsts, heads, TIP, STI, VI, the sort's
+/// keys and values with their double buffers, the distinct counts, scan space, the round
+/// driver's flags).
 template <class Device>
 std::uint64_t geometry_round_bytes(std::uint64_t m, std::uint64_t r) {
   using Arena = DeviceArena<Device>;
   const std::uint64_t corners = 3 * m;
   return geometry_kept_bytes<Device>(m, r) + Arena::template footprint<std::uint32_t>(r) +
          3 * Arena::template footprint<std::uint32_t>(m) + Arena::template footprint<TriangleIndices>(m) +
-         Arena::template footprint<std::uint64_t>(corners) + 3 * Arena::template footprint<std::uint32_t>(corners) +
+         4 * Arena::template footprint<std::uint32_t>(corners) + Arena::template footprint<std::uint32_t>(r) +
          Arena::template footprint<unsigned char>(detail::geometry_temp_bytes(m, r)) +
          RoundDriver<Device>::arena_bytes(corners);
 }
@@ -377,10 +366,11 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   auto tip = temporaries.template allocate<std::uint32_t>(m, "stage3a.tip");
   auto sti = temporaries.template allocate<std::uint32_t>(m, "stage3a.sti");
   auto vi = temporaries.template allocate<TriangleIndices>(m, "stage3a.vi");
-  auto keys = temporaries.template allocate<std::uint64_t>(corners, "stage3a.keys");
+  auto keys = temporaries.template allocate<std::uint32_t>(corners, "stage3a.keys");
   auto values = temporaries.template allocate<std::uint32_t>(corners, "stage3a.values");
-  auto vh = temporaries.template allocate<std::uint32_t>(corners, "stage3a.vh");
-  auto svh = temporaries.template allocate<std::uint32_t>(corners, "stage3a.svh");
+  auto unique = temporaries.template allocate<std::uint32_t>(corners, "stage3a.unique");
+  auto values_alt = temporaries.template allocate<std::uint32_t>(corners, "stage3a.values_alt");
+  auto distinct = temporaries.template allocate<std::uint32_t>(r, "stage3a.distinct");
   const std::uint64_t temp_bytes = detail::geometry_temp_bytes(m, r);
   auto temp = temporaries.template allocate<unsigned char>(temp_bytes, "stage3a.temp");
 
@@ -427,30 +417,22 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
         indices));
   }
 
-  // Per-root vertex deduplication: sort (root, vertex) keys, VH, SVH.
-  const std::uint32_t vertex_bits = detail::vertex_key_bits(pools.positions.size());
-  device.launch("stage3a.keys", blocks_for(m, detail::VertexKeysKernel::block_threads),
-                detail::VertexKeysKernel{g.first_slot.data, vi.data, keys.data, values.data, r, m, vertex_bits});
-  device_radix_sort_pairs(counted, keys.data, values.data, corners, temp.data, temp_bytes, 0,
-                          int(vertex_bits) + detail::root_key_bits(r));
-  device.launch("stage3a.vh", blocks_for(corners, detail::VertexHeadsKernel::block_threads),
-                detail::VertexHeadsKernel{keys.data, vh.data, corners});
-  const std::uint32_t distinct = device_exclusive_sum(counted, vh.data, svh.data, corners, temp.data, temp_bytes);
-  g.vertices = distinct;
-  device.launch("stage3a.vertex_base", blocks_for(r + 1, detail::VertexBaseKernel::block_threads),
-                detail::VertexBaseKernel{g.first_slot.data, svh.data, g.vertex_base.data, r, distinct});
-  device.launch("stage3a.local_indices", blocks_for(corners, detail::LocalIndicesKernel::block_threads),
-                detail::LocalIndicesKernel{keys.data, values.data, vh.data, svh.data, g.vertex_base.data,
-                                           g.local_indices.data, corners, vertex_bits});
+  // Per-root vertex deduplication (sorted keys, VH, SVH), then the roots' vertex bases.
+  device.launch("stage3a.dedup", r,
+                detail::DedupRootVerticesKernel{g.first_slot.data, vi.data, keys.data, values.data, unique.data,
+                                                values_alt.data, g.local_indices.data, distinct.data});
+  const std::uint32_t vertices = device_exclusive_sum(counted, distinct.data, g.vertex_base.data, r, temp.data, temp_bytes);
+  arena.upload(g.vertex_base, r, &vertices, 1, "stage3a.vertex_base");  // the end of the last root
+  g.vertices = vertices;
   {
     auto& positions = pools.positions;
     account(driver.run(
         "stage3a.vertices", corners,
         [&](const PagingRound& round) {
-          device.launch(round.label, blocks_for(corners, detail::LoadLocalVerticesKernel::block_threads),
-                        detail::LoadLocalVerticesKernel{keys.data, vh.data, svh.data, positions.view(),
-                                                        g.local_vertices.data, round.status.data, corners,
-                                                        vertex_bits});
+          device.launch(round.label, r,
+                        detail::LoadLocalVerticesKernel{g.first_slot.data, unique.data, distinct.data,
+                                                        g.vertex_base.data, positions.view(), g.local_vertices.data,
+                                                        round.status.data});
         },
         positions));
   }

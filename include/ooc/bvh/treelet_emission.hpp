@@ -212,11 +212,9 @@ OOC_HD inline Aabb box_union(const Aabb& a, const Aabb& b) {
 /// children's boxes already in the segment (exact min/max: the bits do not depend on the
 /// order).
 ///
-/// Each thread takes one contiguous share of every copy and of every level (the nodes of a
-/// level are independent; their children are the next level, in the same order): on the
-/// CPU emulator, whose phase runs the threads one after the other, a block then sweeps each
-/// array once, where a stride of the block size between a thread's items had swept it once
-/// a thread. A GPU reads the shares uncoalesced, at the same result.
+/// Each thread takes one contiguous share (`thread_share`) of every copy and of every level
+/// (the nodes of a level are independent; their children are the next level, in the same
+/// order).
 struct RefitTreeletsKernel {
   static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
   const std::uint32_t* first_slot;      ///< R + 1 (see EmitTreeletsKernel).
@@ -228,17 +226,8 @@ struct RefitTreeletsKernel {
   const std::uint64_t* segment_offset;  ///< Per root: first word in `out`.
   std::uint32_t* out;                   ///< The round's segments.
 
-  /// Thread `t`'s share [begin, end) of `count` items.
-  struct Share {
-    std::uint64_t begin;  ///< First item.
-    std::uint64_t end;    ///< One past the last.
-  };
   /// Thread `t`'s contiguous share of `count` items.
-  OOC_HD static Share share(std::uint32_t t, std::uint64_t count) {
-    const std::uint64_t per = (count + block_threads - 1) / block_threads;
-    const std::uint64_t begin = std::uint64_t(t) * per < count ? std::uint64_t(t) * per : count;
-    return Share{begin, begin + per < count ? begin + per : count};
-  }
+  OOC_HD static ThreadShare share(std::uint32_t t, std::uint64_t count) { return thread_share(t, block_threads, count); }
 
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
@@ -260,27 +249,27 @@ struct RefitTreeletsKernel {
     const Vec3f* vertices = local_vertices + v0;
     block.phase([&](std::uint32_t t) {
       const std::uint32_t* src_links = reinterpret_cast<const std::uint32_t*>(ln);
-      const Share l = share(t, 2 * nodes);
+      const ThreadShare l = share(t, 2 * nodes);
       for (std::uint64_t w = l.begin; w < l.end; ++w) link_words[w] = src_links[w];
       if (index_bytes == 4) {
-        const Share x = share(t, 3 * tris);
+        const ThreadShare x = share(t, 3 * tris);
         for (std::uint64_t w = x.begin; w < x.end; ++w) index_words[w] = indices[w];
       } else {
         // Two 16-bit indices a word, the first in the low half (little-endian, as the
         // tracer's 16-bit view reads them); an odd count ends with a zero half.
         const std::uint64_t corners = 3 * tris;
-        const Share x = share(t, (corners + 1) / 2);
+        const ThreadShare x = share(t, (corners + 1) / 2);
         for (std::uint64_t w = x.begin; w < x.end; ++w)
           index_words[w] = (indices[2 * w] & 0xFFFFu) | (2 * w + 1 < corners ? indices[2 * w + 1] << 16 : 0u);
       }
       const std::uint32_t* src_vertices = reinterpret_cast<const std::uint32_t*>(vertices);
-      const Share v = share(t, 3 * verts);
+      const ThreadShare v = share(t, 3 * verts);
       for (std::uint64_t w = v.begin; w < v.end; ++w) vertex_words[w] = src_vertices[w];
     });
     for (std::uint32_t l = levels; l-- > 0;) {
       const std::uint32_t first = table[1 + l], last = table[2 + l];
       block.phase([&](std::uint32_t t) {
-        const Share s = share(t, last - first);
+        const ThreadShare s = share(t, last - first);
         for (std::uint64_t i = first + s.begin; i < first + s.end; ++i) {
           const NodeLink link = ln[i];
           Aabb box;

@@ -44,6 +44,7 @@
 #include <type_traits>
 
 #include "ooc/config.hpp"
+#include "ooc/device/block_radix_sort.hpp"
 #include "ooc/device/block_reduce.hpp"
 #include "ooc/device/block_scan.hpp"
 #include "ooc/device/device_scan.hpp"
@@ -53,14 +54,6 @@
 namespace ooc {
 
 namespace detail {
-
-/// Bits of one radix digit.
-inline constexpr std::uint32_t radix_bits = 8;
-/// Digit values of one pass.
-inline constexpr std::uint32_t radix_digits = 1u << radix_bits;
-/// Threads of a radix sort block.
-inline constexpr std::uint32_t radix_block_threads = 16;
-static_assert(radix_digits % radix_block_threads == 0, "every thread owns the same number of digits");
 
 /// The value type of a keys-only sort.
 struct NoValue {};
@@ -348,29 +341,14 @@ struct RadixDownsweepKernel {
 
 /// The MSD path's second step: after one pass has partitioned the items by their most
 /// significant varying digit (into `keys_alt`), block b sorts bucket b, the items of
-/// digit b, by the digits below with an LSD sort of its own. A bucket is small enough to
-/// stay in the cache (`radix_bucket_max_items`), so its passes read and write the cache
-/// instead of memory, and need no launch, device scan or per-tile histogram of their own.
-/// A pass scans each thread's digit counts in the block and scatters the thread's run in
-/// order (stable); the scatter also counts the next pass's digits, by the thread whose
-/// run each item lands in (runs are a power of two long, so that thread is a shift), so
-/// only the first pass reads the bucket just to count it. Passes ping-pong between the
-/// bucket's slots in `keys_alt` and in `keys`; a bucket that ends in `keys_alt` is copied
-/// to `keys`, so every bucket ends in the caller's arrays. Digits no key varies in are
-/// skipped, and so is a pass in which one digit holds the whole bucket (the identity).
+/// digit b, by the digits below with `block_radix_sort` (block_radix_sort.hpp): a bucket
+/// is small enough to stay in the cache (`radix_bucket_max_items`), so its passes read and
+/// write the cache instead of memory, and need no launch, device scan or per-tile
+/// histogram of their own. Every bucket ends in the caller's arrays.
 template <class Key, class Value>
 struct RadixBucketKernel {
   static constexpr std::uint32_t block_threads = radix_block_threads;
-  static constexpr std::uint32_t digits_per_thread = radix_digits / radix_block_threads;
-  /// Log2 of the fewest items a thread's run holds (small buckets use fewer threads, so
-  /// that the per-thread digit counters do not cost more than the items they count).
-  static constexpr std::uint32_t min_run_log = 10;
-  struct Shared {
-    std::uint32_t rank[2][radix_block_threads][radix_digits];  ///< This pass's and the next pass's counts, per thread and digit.
-    std::uint32_t digit_start[radix_digits];  ///< Per digit: its count, then its first slot in the bucket.
-    std::uint32_t one_digit[radix_block_threads];  ///< Per thread: one of its digits holds the whole bucket.
-    BlockScanStorage<std::uint32_t, radix_block_threads> scan;  ///< Digit counts of each thread's digits.
-  };
+  using Shared = BlockRadixSortStorage<block_threads>;
   Key* keys;
   Value* values;  ///< Null for a keys-only sort.
   Key* keys_alt;
@@ -382,130 +360,14 @@ struct RadixBucketKernel {
   std::uint32_t passes;          ///< Digits below the partition's digit (all 8 bits wide).
   Key varying;                   ///< Key bits in which some keys differ.
 
-  /// The first digit from `k` on (below `passes`) in which some keys differ; `passes` if none.
-  OOC_HD std::uint32_t next_varying(std::uint32_t k) const {
-    while (k < passes && ((varying >> (begin_bit + k * radix_bits)) & Key(radix_digits - 1)) == 0) ++k;
-    return k;
-  }
-
   template <class Block>
   OOC_HD void operator()(Block& block, Shared& shared) const {
     const std::uint32_t bucket = block.index();
     const std::uint64_t start = scanned[std::uint64_t(bucket) * tiles];
     const std::uint64_t end = bucket + 1 < radix_digits ? scanned[std::uint64_t(bucket + 1) * tiles] : n;
-    const std::uint32_t m = std::uint32_t(end - start);
-    if (m == 0) return;
-    std::uint32_t run_log = min_run_log;
-    while ((std::uint64_t(block_threads) << run_log) < m) ++run_log;
-    const std::uint32_t run = 1u << run_log;
-    const std::uint32_t active = std::uint32_t((std::uint64_t(m) + run - 1) >> run_log);
-    const bool with_values = values != nullptr;
-    bool in_alt = true;
-    std::uint32_t cur = 0;      // the table that holds this pass's counts
-    bool counted = false;       // whether it holds them (the previous scatter counted them)
-    for (std::uint32_t k = next_varying(0); k < passes && m > 1;) {
-      const std::uint32_t shift = begin_bit + k * radix_bits;
-      const std::uint32_t k_next = next_varying(k + 1);
-      const std::uint32_t next_shift = begin_bit + k_next * radix_bits;
-      const bool count_next = k_next < passes;
-      const Key* const src = (in_alt ? keys_alt : keys) + start;
-      Key* const dst = (in_alt ? keys : keys_alt) + start;
-      const Value* const src_values = with_values ? (in_alt ? values_alt : values) + start : nullptr;
-      Value* const dst_values = with_values ? (in_alt ? values : values_alt) + start : nullptr;
-      // Step 1 (first pass, or after an identity pass): each thread counts its run's digits.
-      if (!counted) {
-        block.phase([&](std::uint32_t t) {
-          if (t >= active) return;
-          std::uint32_t* mine = shared.rank[cur][t];
-          for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] = 0;
-          const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
-          for (std::uint32_t i = b; i < e; ++i) ++mine[std::uint32_t(src[i] >> shift) & (radix_digits - 1)];
-        });
-      }
-      // Step 2: per digit, an exclusive scan of the counts across threads, in thread order
-      // (each thread owns adjacent digits, as in the downsweep), and the digit totals.
-      block.phase([&](std::uint32_t t) {
-        const std::uint32_t first = t * digits_per_thread;
-        std::uint32_t running[digits_per_thread] = {};
-        for (std::uint32_t u = 0; u < active; ++u) {
-          std::uint32_t* row = shared.rank[cur][u] + first;
-          for (std::uint32_t q = 0; q < digits_per_thread; ++q) {
-            const std::uint32_t c = row[q];
-            row[q] = running[q];
-            running[q] += c;
-          }
-        }
-        std::uint32_t sum = 0, whole = 0;
-        for (std::uint32_t q = 0; q < digits_per_thread; ++q) {
-          shared.digit_start[first + q] = running[q];
-          sum += running[q];
-          whole |= running[q] == m ? 1u : 0u;
-        }
-        shared.one_digit[t] = whole;
-        shared.scan.items[t] = sum;
-      });
-      // Step 3: an exclusive scan over digits gives each digit's first slot.
-      block_exclusive_scan(block, shared.scan, Plus{}, 0u);
-      std::uint32_t identity = 0;
-      for (std::uint32_t t = 0; t < block_threads; ++t) identity |= shared.one_digit[t];
-      if (identity != 0) {  // one digit holds the bucket: the pass would keep the order
-        counted = false;
-        k = k_next;
-        continue;
-      }
-      // Each thread's digits' first slots; the next pass's counters start at zero.
-      block.phase([&](std::uint32_t t) {
-        const std::uint32_t first = t * digits_per_thread;
-        std::uint32_t slot = shared.scan.items[t];
-        for (std::uint32_t q = 0; q < digits_per_thread; ++q) {
-          const std::uint32_t count = shared.digit_start[first + q];
-          shared.digit_start[first + q] = slot;
-          slot += count;
-        }
-        if (count_next && t < active)
-          for (std::uint32_t d = 0; d < radix_digits; ++d) shared.rank[cur ^ 1][t][d] = 0;
-      });
-      // Step 4: each thread scatters its run, in order, to its slots, and counts the next
-      // digit of every item for the thread whose run the slot falls in.
-      block.phase([&](std::uint32_t t) {
-        if (t >= active) return;
-        std::uint32_t* mine = shared.rank[cur][t];
-        for (std::uint32_t d = 0; d < radix_digits; ++d) mine[d] += shared.digit_start[d];
-        std::uint32_t(*next)[radix_digits] = shared.rank[cur ^ 1];
-        const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
-        auto scatter = [&](auto values_too, auto count_too) {
-          for (std::uint32_t i = b; i < e; ++i) {
-            const Key key = src[i];
-            const std::uint32_t slot = mine[std::uint32_t(key >> shift) & (radix_digits - 1)]++;
-            dst[slot] = key;
-            if constexpr (decltype(values_too)::value) dst_values[slot] = src_values[i];
-            if constexpr (decltype(count_too)::value)
-              block.block_atomic_add(&next[slot >> run_log][std::uint32_t(key >> next_shift) & (radix_digits - 1)],
-                                     1u);
-          }
-        };
-        if (with_values) {
-          if (count_next) scatter(std::true_type{}, std::true_type{});
-          else scatter(std::true_type{}, std::false_type{});
-        } else {
-          if (count_next) scatter(std::false_type{}, std::true_type{});
-          else scatter(std::false_type{}, std::false_type{});
-        }
-      });
-      in_alt = !in_alt;
-      cur ^= 1;
-      counted = count_next;
-      k = k_next;
-    }
-    if (in_alt) {
-      block.phase([&](std::uint32_t t) {
-        if (t >= active) return;
-        const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
-        for (std::uint32_t i = b; i < e; ++i) keys[start + i] = keys_alt[start + i];
-        if (with_values)
-          for (std::uint32_t i = b; i < e; ++i) values[start + i] = values_alt[start + i];
-      });
-    }
+    block_radix_sort(block, shared, keys + start, values != nullptr ? values + start : nullptr, keys_alt + start,
+                     values != nullptr ? values_alt + start : nullptr, std::uint32_t(end - start), true, begin_bit,
+                     passes, varying);
   }
 };
 

@@ -53,4 +53,20 @@ OOC_HD constexpr std::uint64_t blocks_for(std::uint64_t items, std::uint64_t per
   return (items + per_block - 1) / per_block;
 }
 
+/// A thread's contiguous share [begin, end) of a block's items.
+struct ThreadShare {
+  std::uint64_t begin;  ///< First item.
+  std::uint64_t end;    ///< One past the last.
+};
+
+/// Thread `t`'s contiguous share of `count` items split over `threads` threads: on the CPU
+/// emulator, whose phase runs a block's threads one after the other, the block then
+/// sweeps the items once, where a stride of the block size between a thread's items would
+/// sweep them once a thread. A GPU reads the shares uncoalesced, at the same result.
+OOC_HD inline ThreadShare thread_share(std::uint32_t t, std::uint32_t threads, std::uint64_t count) {
+  const std::uint64_t per = (count + threads - 1) / threads;
+  const std::uint64_t begin = std::uint64_t(t) * per < count ? std::uint64_t(t) * per : count;
+  return ThreadShare{begin, begin + per < count ? begin + per : count};
+}
+
 }  // namespace ooc

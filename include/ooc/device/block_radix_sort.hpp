@@ -1,0 +1,180 @@
+/// \file
+/// Block-wide stable LSD radix sort of one run of key-value pairs that one block owns (a
+/// bucket of the device sort's MSD path, a root's corners in stage 3a): 8-bit digits,
+/// least significant first, each pass a count of every thread's share, a scan of the
+/// counts across threads per digit and across digits, and a scatter of each thread's share
+/// in order, so items of equal digits keep their order. The run and its double buffer are
+/// meant to stay in the device's cache, so the passes need no launch, device scan or
+/// per-tile histogram of their own.
+///
+/// The scatter also counts the next pass's digits, by the thread whose share each item
+/// lands in (shares are a power of two long, so that thread is a shift): only the first
+/// pass reads the run just to count it. Digits in which no key varies are skipped, and so
+/// is a pass in which one digit holds the whole run (the identity).
+#pragma once
+
+#include <cstdint>
+#include <type_traits>
+
+#include "ooc/config.hpp"
+#include "ooc/device/block_scan.hpp"
+#include "ooc/device/operators.hpp"
+
+namespace ooc {
+
+namespace detail {
+
+/// Bits of one radix digit.
+inline constexpr std::uint32_t radix_bits = 8;
+/// Digit values of one pass.
+inline constexpr std::uint32_t radix_digits = 1u << radix_bits;
+/// Threads of a radix sort block.
+inline constexpr std::uint32_t radix_block_threads = 16;
+static_assert(radix_digits % radix_block_threads == 0, "every thread owns the same number of digits");
+/// Log2 of the fewest items a thread's share holds (small runs use fewer threads, so that
+/// the per-thread digit counters do not cost more than the items they count).
+inline constexpr std::uint32_t radix_min_run_log = 10;
+
+}  // namespace detail
+
+/// Shared storage of `block_radix_sort` for a block of `BlockThreads` threads.
+template <std::uint32_t BlockThreads>
+struct BlockRadixSortStorage {
+  static_assert(detail::radix_digits % BlockThreads == 0, "every thread owns the same number of digits");
+  std::uint32_t rank[2][BlockThreads][detail::radix_digits];  ///< This pass's and the next pass's counts, per thread and digit.
+  std::uint32_t digit_start[detail::radix_digits];  ///< Per digit: its count, then its first slot in the run.
+  std::uint32_t one_digit[BlockThreads];            ///< Per thread: one of its digits holds the whole run.
+  BlockScanStorage<std::uint32_t, BlockThreads> scan;  ///< Digit counts of each thread's digits.
+};
+
+/// Sorts the m pairs (keys[i], values[i]) stably by the `passes` 8-bit digits from
+/// `begin_bit` on, skipping digits in which `varying` (the bits some keys differ in) is
+/// zero. The pairs start in `keys`/`values`, or in `keys_alt`/`values_alt` when
+/// `data_in_alt`; the other pair of arrays (m items each) is the double buffer, and the
+/// result always ends in `keys`/`values`. `values` null: keys alone.
+template <class Block, std::uint32_t BlockThreads, class Key, class Value>
+OOC_HD void block_radix_sort(Block& block, BlockRadixSortStorage<BlockThreads>& shared, Key* keys, Value* values,
+                             Key* keys_alt, Value* values_alt, std::uint32_t m, bool data_in_alt,
+                             std::uint32_t begin_bit, std::uint32_t passes, Key varying) {
+  static_assert(Block::threads == BlockThreads, "storage sized for another block size");
+  constexpr std::uint32_t per_thread = detail::radix_digits / BlockThreads;  // digits a thread scans
+  if (m == 0) return;
+  // The first digit from `k` on (below `passes`) in which some keys differ; `passes` if none.
+  auto next_varying = [&](std::uint32_t k) {
+    while (k < passes && ((varying >> (begin_bit + k * detail::radix_bits)) & Key(detail::radix_digits - 1)) == 0) ++k;
+    return k;
+  };
+  std::uint32_t run_log = detail::radix_min_run_log;
+  while ((std::uint64_t(BlockThreads) << run_log) < m) ++run_log;
+  const std::uint32_t run = 1u << run_log;
+  const std::uint32_t active = std::uint32_t((std::uint64_t(m) + run - 1) >> run_log);
+  const bool with_values = values != nullptr;
+  bool in_alt = data_in_alt;
+  std::uint32_t cur = 0;      // the table that holds this pass's counts
+  bool counted = false;       // whether it holds them (the previous scatter counted them)
+  for (std::uint32_t k = next_varying(0); k < passes && m > 1;) {
+    const std::uint32_t shift = begin_bit + k * detail::radix_bits;
+    const std::uint32_t k_next = next_varying(k + 1);
+    const std::uint32_t next_shift = begin_bit + k_next * detail::radix_bits;
+    const bool count_next = k_next < passes;
+    const Key* const src = in_alt ? keys_alt : keys;
+    Key* const dst = in_alt ? keys : keys_alt;
+    const Value* const src_values = with_values ? (in_alt ? values_alt : values) : nullptr;
+    Value* const dst_values = with_values ? (in_alt ? values : values_alt) : nullptr;
+    // Step 1 (first pass, or after an identity pass): each thread counts its run's digits.
+    if (!counted) {
+      block.phase([&](std::uint32_t t) {
+        if (t >= active) return;
+        std::uint32_t* mine = shared.rank[cur][t];
+        for (std::uint32_t d = 0; d < detail::radix_digits; ++d) mine[d] = 0;
+        const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
+        for (std::uint32_t i = b; i < e; ++i) ++mine[std::uint32_t(src[i] >> shift) & (detail::radix_digits - 1)];
+      });
+    }
+    // Step 2: per digit, an exclusive scan of the counts across threads, in thread order
+    // (each thread owns adjacent digits, as in the downsweep), and the digit totals.
+    block.phase([&](std::uint32_t t) {
+      const std::uint32_t first = t * per_thread;
+      std::uint32_t running[per_thread] = {};
+      for (std::uint32_t u = 0; u < active; ++u) {
+        std::uint32_t* row = shared.rank[cur][u] + first;
+        for (std::uint32_t q = 0; q < per_thread; ++q) {
+          const std::uint32_t c = row[q];
+          row[q] = running[q];
+          running[q] += c;
+        }
+      }
+      std::uint32_t sum = 0, whole = 0;
+      for (std::uint32_t q = 0; q < per_thread; ++q) {
+        shared.digit_start[first + q] = running[q];
+        sum += running[q];
+        whole |= running[q] == m ? 1u : 0u;
+      }
+      shared.one_digit[t] = whole;
+      shared.scan.items[t] = sum;
+    });
+    // Step 3: an exclusive scan over digits gives each digit's first slot.
+    block_exclusive_scan(block, shared.scan, Plus{}, 0u);
+    std::uint32_t identity = 0;
+    for (std::uint32_t t = 0; t < BlockThreads; ++t) identity |= shared.one_digit[t];
+    if (identity != 0) {  // one digit holds the run: the pass would keep the order
+      counted = false;
+      k = k_next;
+      continue;
+    }
+    // Each thread's digits' first slots; the next pass's counters start at zero.
+    block.phase([&](std::uint32_t t) {
+      const std::uint32_t first = t * per_thread;
+      std::uint32_t slot = shared.scan.items[t];
+      for (std::uint32_t q = 0; q < per_thread; ++q) {
+        const std::uint32_t count = shared.digit_start[first + q];
+        shared.digit_start[first + q] = slot;
+        slot += count;
+      }
+      if (count_next && t < active)
+        for (std::uint32_t d = 0; d < detail::radix_digits; ++d) shared.rank[cur ^ 1][t][d] = 0;
+    });
+    // Step 4: each thread scatters its run, in order, to its slots, and counts the next
+    // digit of every item for the thread whose run the slot falls in.
+    block.phase([&](std::uint32_t t) {
+      if (t >= active) return;
+      std::uint32_t* mine = shared.rank[cur][t];
+      for (std::uint32_t d = 0; d < detail::radix_digits; ++d) mine[d] += shared.digit_start[d];
+      std::uint32_t(*next)[detail::radix_digits] = shared.rank[cur ^ 1];
+      const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
+      auto scatter = [&](auto values_too, auto count_too) {
+        for (std::uint32_t i = b; i < e; ++i) {
+          const Key key = src[i];
+          const std::uint32_t slot = mine[std::uint32_t(key >> shift) & (detail::radix_digits - 1)]++;
+          dst[slot] = key;
+          if constexpr (decltype(values_too)::value) dst_values[slot] = src_values[i];
+          if constexpr (decltype(count_too)::value)
+            block.block_atomic_add(&next[slot >> run_log][std::uint32_t(key >> next_shift) & (detail::radix_digits - 1)],
+                                   1u);
+        }
+      };
+      if (with_values) {
+        if (count_next) scatter(std::true_type{}, std::true_type{});
+        else scatter(std::true_type{}, std::false_type{});
+      } else {
+        if (count_next) scatter(std::false_type{}, std::true_type{});
+        else scatter(std::false_type{}, std::false_type{});
+      }
+    });
+    in_alt = !in_alt;
+    cur ^= 1;
+    counted = count_next;
+    k = k_next;
+  }
+  if (in_alt) {
+    block.phase([&](std::uint32_t t) {
+      if (t >= active) return;
+      const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
+      for (std::uint32_t i = b; i < e; ++i) keys[i] = keys_alt[i];
+      if (with_values)
+        for (std::uint32_t i = b; i < e; ++i) values[i] = values_alt[i];
+    });
+  }
+}
+
+}  // namespace ooc
