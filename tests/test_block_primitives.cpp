@@ -1,6 +1,7 @@
-// Block-level reduce, exclusive scan and votes, against serial loops over each block's
-// values, for several block sizes, with a non-commutative op (so thread order is checked),
-// on every equivalent device (1 and 2 workers, in order and shuffled).
+// Block-level reduce, exclusive scan, votes and radix sort, against serial loops over each
+// block's values (std::stable_sort for the sort), for several block sizes, with a
+// non-commutative op (so thread order is checked), on every equivalent device (1 and 2
+// workers, in order and shuffled).
 #include <doctest/doctest.h>
 
 #include <algorithm>
@@ -10,6 +11,7 @@
 #include <random>
 #include <vector>
 
+#include <ooc/device/block_radix_sort.hpp>
 #include <ooc/device/block_reduce.hpp>
 #include <ooc/device/block_scan.hpp>
 #include <ooc/device/block_vote.hpp>
@@ -211,4 +213,76 @@ TEST_CASE("block votes: any, all and count") {
   check_votes<2>();
   check_votes<64>();
   check_votes<256>();
+}
+
+namespace {
+
+// Block b sorts segment b of (keys, values) by bits [begin_bit, end_bit) with
+// block_radix_sort; segments start in the double buffer when `in_alt`.
+struct SortSegments {
+  static constexpr std::uint32_t block_threads = 16;
+  using Shared = ooc::BlockRadixSortStorage<block_threads>;
+  std::uint64_t* keys;
+  std::uint32_t* values;
+  std::uint64_t* keys_alt;
+  std::uint32_t* values_alt;
+  const std::uint32_t* offsets;  // segments + 1
+  std::uint32_t begin_bit;
+  std::uint32_t end_bit;
+  bool in_alt;
+  template <class Block>
+  void operator()(Block& block, Shared& shared) const {
+    const std::uint32_t first = offsets[block.index()], m = offsets[block.index() + 1] - first;
+    std::uint64_t varying = 0;
+    const std::uint64_t* src = (in_alt ? keys_alt : keys) + first;
+    for (std::uint32_t i = 0; i < m; ++i) varying |= src[i] ^ src[0];
+    ooc::block_radix_sort(block, shared, keys + first, values + first, keys_alt + first, values_alt + first, m, in_alt,
+                          begin_bit, end_bit, varying);
+  }
+};
+
+}  // namespace
+
+TEST_CASE("block_radix_sort orders each block's run stably by a bit range, whole, partial or narrow digits") {
+  std::mt19937_64 rng(21);
+  // Segments from empty to several threads' shares (1K items a share at least).
+  const std::vector<std::uint32_t> sizes = {0, 1, 2, 17, 1000, 1024, 5000, 40000};
+  std::vector<std::uint32_t> offsets(1, 0);
+  for (std::uint32_t s : sizes) offsets.push_back(offsets.back() + s);
+  const std::uint32_t n = offsets.back();
+  std::vector<std::uint64_t> input(n);
+  // Few distinct values in the range (duplicates test stability); every bit outside it random.
+  for (auto& k : input) k = rng() ^ ((rng() % 64) * 0x0101010101010101ull);
+  struct Range {
+    std::uint32_t begin, end;
+  };
+  for (Range range : {Range{0, 64}, Range{0, 60}, Range{3, 45}, Range{5, 9}, Range{40, 44}, Range{8, 16}}) {
+    for (bool in_alt : {false, true}) {
+      CAPTURE(range.begin);
+      CAPTURE(range.end);
+      CAPTURE(in_alt);
+      const std::uint64_t mask = range.end - range.begin == 64 ? ~0ull : (1ull << (range.end - range.begin)) - 1;
+      auto bits = [&](std::uint64_t k) { return (k >> range.begin) & mask; };
+      std::vector<std::pair<std::uint64_t, std::uint32_t>> expected(n);
+      for (std::uint32_t i = 0; i < n; ++i) expected[i] = {input[i], i};
+      for (std::size_t b = 0; b < sizes.size(); ++b)
+        std::stable_sort(expected.begin() + offsets[b], expected.begin() + offsets[b + 1],
+                         [&](const auto& x, const auto& y) { return bits(x.first) < bits(y.first); });
+      for (const auto& options : ooc_test::equivalent_device_options()) {
+        ooc::CpuSimtDevice device(options);
+        std::vector<std::uint64_t> keys(n, 0), keys_alt(n, 0);
+        std::vector<std::uint32_t> values(n, 0), values_alt(n, 0);
+        for (std::uint32_t i = 0; i < n; ++i) {
+          (in_alt ? keys_alt : keys)[i] = input[i];
+          (in_alt ? values_alt : values)[i] = i;
+        }
+        device.launch("test.block_radix_sort", sizes.size(),
+                      SortSegments{keys.data(), values.data(), keys_alt.data(), values_alt.data(), offsets.data(),
+                                   range.begin, range.end, in_alt});
+        bool same = true;
+        for (std::uint32_t i = 0; i < n && same; ++i) same = keys[i] == expected[i].first && values[i] == expected[i].second;
+        CHECK(same);
+      }
+    }
+  }
 }

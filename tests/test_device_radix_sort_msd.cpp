@@ -171,6 +171,29 @@ TEST_CASE("radix sort: the largest bucket decides between the MSD and LSD paths"
   }
 }
 
+TEST_CASE("radix sort: a top digit too coarse for the bound partitions by the 8 bits below the top bit") {
+  // The aligned top digit of 60-bit codes has 4 varying bits (16 buckets of ~16K here);
+  // with a bound of 4K items they do not fit, and the 8 bits that end at bit 59 (256
+  // buckets of ~1K) do: the buckets then sort 52 bits, the last digit overlapping the
+  // one before. Bits [0, 12) likewise leave the finer partition's buckets 4 bits, one
+  // narrow pass, with the bits above 12 varying (they must not count).
+  const std::uint64_t n = 1u << 18;
+  const std::size_t pair_bytes = sizeof(std::uint64_t) + sizeof(std::uint32_t);
+  std::vector<std::uint64_t> codes = random_keys(n, 11);
+  for (auto& c : codes) c &= (std::uint64_t(1) << 60) - 1;
+  const std::vector<std::uint64_t> keys = random_keys(n, 12);
+  for (std::uint64_t bound : {std::uint64_t(4096), std::uint64_t(64)}) {
+    CAPTURE(bound);
+    ooc::CpuSimtOptions options;
+    options.cache_bytes = cache_for_bucket(bound, pair_bytes);
+    ooc::CpuSimtDevice device(options);
+    CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, codes, 0, 64) == (bound == 4096));
+    CHECK(device.kernel_stats().at("radix_sort.largest").launches == 2);
+    CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, keys, 0, 12) == (bound == 4096));
+    CHECK(device.kernel_stats().at("radix_sort.largest").launches == 2);
+  }
+}
+
 TEST_CASE("radix sort MSD path is bit-identical on every equivalent device") {
   const std::uint64_t n = 150001;
   std::mt19937_64 rng(11);

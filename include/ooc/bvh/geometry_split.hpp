@@ -188,7 +188,7 @@ struct DedupRootVerticesKernel {
     });
     const std::uint32_t range = hi - lo;
     const std::uint32_t varying = range == 0 ? 0u : 0xFFFFFFFFu >> (count_leading_zeros64(range) - 32);  // bits below range's top
-    block_radix_sort(block, shared.sort, k, v, unique + base, values_alt + base, m, false, 0, 4, varying);
+    block_radix_sort(block, shared.sort, k, v, unique + base, values_alt + base, m, false, 0, 32, varying);
     block.phase([&](std::uint32_t t) {
       const ThreadShare s = thread_share(t, block_threads, m);
       std::uint32_t heads = 0;

@@ -47,23 +47,35 @@ struct BlockRadixSortStorage {
   BlockScanStorage<std::uint32_t, BlockThreads> scan;  ///< Digit counts of each thread's digits.
 };
 
-/// Sorts the m pairs (keys[i], values[i]) stably by the `passes` 8-bit digits from
-/// `begin_bit` on, skipping digits in which `varying` (the bits some keys differ in) is
-/// zero. The pairs start in `keys`/`values`, or in `keys_alt`/`values_alt` when
-/// `data_in_alt`; the other pair of arrays (m items each) is the double buffer, and the
-/// result always ends in `keys`/`values`. `values` null: keys alone.
+/// Sorts the m pairs (keys[i], values[i]) stably by the key bits [begin_bit, end_bit) in
+/// 8-bit digits from `begin_bit` up, skipping digits whose bits `varying` (the bits some
+/// keys differ in) has none of. A range that is not a whole number of digits ends with
+/// the 8 bits below `end_bit`, overlapping the digit before (a stable pass by the higher
+/// bits keeps the order the lower ones gave), so that every pass masks its digit with
+/// the constant 255: a mask in a register had made the passes 15 % slower. Only a range
+/// under 8 bits is one narrower pass. The pairs start in `keys`/`values`, or in
+/// `keys_alt`/`values_alt` when `data_in_alt`; the other pair of arrays (m items each) is
+/// the double buffer, and the result always ends in `keys`/`values`. `values` null: keys
+/// alone.
 template <class Block, std::uint32_t BlockThreads, class Key, class Value>
 OOC_HD void block_radix_sort(Block& block, BlockRadixSortStorage<BlockThreads>& shared, Key* keys, Value* values,
                              Key* keys_alt, Value* values_alt, std::uint32_t m, bool data_in_alt,
-                             std::uint32_t begin_bit, std::uint32_t passes, Key varying) {
+                             std::uint32_t begin_bit, std::uint32_t end_bit, Key varying) {
   static_assert(Block::threads == BlockThreads, "storage sized for another block size");
   constexpr std::uint32_t per_thread = detail::radix_digits / BlockThreads;  // digits a thread scans
-  if (m == 0) return;
-  // The first digit from `k` on (below `passes`) in which some keys differ; `passes` if none.
-  auto next_varying = [&](std::uint32_t k) {
-    while (k < passes && ((varying >> (begin_bit + k * detail::radix_bits)) & Key(detail::radix_digits - 1)) == 0) ++k;
-    return k;
-  };
+  constexpr std::uint32_t full = detail::radix_digits - 1;
+  if (m == 0 || end_bit <= begin_bit) return;
+  // The passes' shifts, least significant first, those whose new bits vary only.
+  std::uint32_t shifts[8 * sizeof(Key) / detail::radix_bits];
+  std::uint32_t passes = 0;
+  const bool narrow = end_bit - begin_bit < detail::radix_bits;
+  for (std::uint32_t covered = begin_bit; covered < end_bit;) {
+    const std::uint32_t shift = narrow || covered + detail::radix_bits <= end_bit ? covered : end_bit - detail::radix_bits;
+    const std::uint32_t top = shift + detail::radix_bits < end_bit ? shift + detail::radix_bits : end_bit;
+    if (((varying >> covered) & ((Key(1) << (top - covered)) - 1)) != 0) shifts[passes++] = shift;
+    covered = top;
+  }
+  const std::uint32_t narrow_mask = narrow ? (1u << (end_bit - begin_bit)) - 1 : full;
   std::uint32_t run_log = detail::radix_min_run_log;
   while ((std::uint64_t(BlockThreads) << run_log) < m) ++run_log;
   const std::uint32_t run = 1u << run_log;
@@ -72,11 +84,10 @@ OOC_HD void block_radix_sort(Block& block, BlockRadixSortStorage<BlockThreads>& 
   bool in_alt = data_in_alt;
   std::uint32_t cur = 0;      // the table that holds this pass's counts
   bool counted = false;       // whether it holds them (the previous scatter counted them)
-  for (std::uint32_t k = next_varying(0); k < passes && m > 1;) {
-    const std::uint32_t shift = begin_bit + k * detail::radix_bits;
-    const std::uint32_t k_next = next_varying(k + 1);
-    const std::uint32_t next_shift = begin_bit + k_next * detail::radix_bits;
-    const bool count_next = k_next < passes;
+  for (std::uint32_t k = 0; k < passes && m > 1; ++k) {
+    const std::uint32_t shift = shifts[k];
+    const bool count_next = k + 1 < passes;
+    const std::uint32_t next_shift = count_next ? shifts[k + 1] : 0u;
     const Key* const src = in_alt ? keys_alt : keys;
     Key* const dst = in_alt ? keys : keys_alt;
     const Value* const src_values = with_values ? (in_alt ? values_alt : values) : nullptr;
@@ -88,7 +99,10 @@ OOC_HD void block_radix_sort(Block& block, BlockRadixSortStorage<BlockThreads>& 
         std::uint32_t* mine = shared.rank[cur][t];
         for (std::uint32_t d = 0; d < detail::radix_digits; ++d) mine[d] = 0;
         const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
-        for (std::uint32_t i = b; i < e; ++i) ++mine[std::uint32_t(src[i] >> shift) & (detail::radix_digits - 1)];
+        if (narrow)
+          for (std::uint32_t i = b; i < e; ++i) ++mine[std::uint32_t(src[i] >> shift) & narrow_mask];
+        else
+          for (std::uint32_t i = b; i < e; ++i) ++mine[std::uint32_t(src[i] >> shift) & full];
       });
     }
     // Step 2: per digit, an exclusive scan of the counts across threads, in thread order
@@ -119,7 +133,6 @@ OOC_HD void block_radix_sort(Block& block, BlockRadixSortStorage<BlockThreads>& 
     for (std::uint32_t t = 0; t < BlockThreads; ++t) identity |= shared.one_digit[t];
     if (identity != 0) {  // one digit holds the run: the pass would keep the order
       counted = false;
-      k = k_next;
       continue;
     }
     // Each thread's digits' first slots; the next pass's counters start at zero.
@@ -142,29 +155,29 @@ OOC_HD void block_radix_sort(Block& block, BlockRadixSortStorage<BlockThreads>& 
       for (std::uint32_t d = 0; d < detail::radix_digits; ++d) mine[d] += shared.digit_start[d];
       std::uint32_t(*next)[detail::radix_digits] = shared.rank[cur ^ 1];
       const std::uint32_t b = t * run, e = b + run < m ? b + run : m;
-      auto scatter = [&](auto values_too, auto count_too) {
+      // A narrow range is one pass: no next digit to count.
+      auto scatter = [&](auto values_too, auto count_too, auto narrow_too) {
         for (std::uint32_t i = b; i < e; ++i) {
           const Key key = src[i];
-          const std::uint32_t slot = mine[std::uint32_t(key >> shift) & (detail::radix_digits - 1)]++;
+          const std::uint32_t digit = std::uint32_t(key >> shift) & (decltype(narrow_too)::value ? narrow_mask : full);
+          const std::uint32_t slot = mine[digit]++;
           dst[slot] = key;
           if constexpr (decltype(values_too)::value) dst_values[slot] = src_values[i];
           if constexpr (decltype(count_too)::value)
-            block.block_atomic_add(&next[slot >> run_log][std::uint32_t(key >> next_shift) & (detail::radix_digits - 1)],
-                                   1u);
+            block.block_atomic_add(&next[slot >> run_log][std::uint32_t(key >> next_shift) & full], 1u);
         }
       };
-      if (with_values) {
-        if (count_next) scatter(std::true_type{}, std::true_type{});
-        else scatter(std::true_type{}, std::false_type{});
-      } else {
-        if (count_next) scatter(std::false_type{}, std::true_type{});
-        else scatter(std::false_type{}, std::false_type{});
-      }
+      auto with_counts = [&](auto values_too) {
+        if (count_next) scatter(values_too, std::true_type{}, std::false_type{});
+        else if (narrow) scatter(values_too, std::false_type{}, std::true_type{});
+        else scatter(values_too, std::false_type{}, std::false_type{});
+      };
+      if (with_values) with_counts(std::true_type{});
+      else with_counts(std::false_type{});
     });
     in_alt = !in_alt;
     cur ^= 1;
     counted = count_next;
-    k = k_next;
   }
   if (in_alt) {
     block.phase([&](std::uint32_t t) {

@@ -356,8 +356,8 @@ struct RadixBucketKernel {
   std::uint64_t n;
   const std::uint32_t* scanned;  ///< The exclusive scan of the partition pass's histogram.
   std::uint64_t tiles;           ///< Tiles of that histogram.
-  std::uint32_t begin_bit;       ///< Shift of the lowest digit.
-  std::uint32_t passes;          ///< Digits below the partition's digit (all 8 bits wide).
+  std::uint32_t begin_bit;       ///< Lowest key bit sorted by.
+  std::uint32_t end_bit;         ///< The partition's lowest bit: the buckets sort the bits below.
   Key varying;                   ///< Key bits in which some keys differ.
 
   template <class Block>
@@ -367,7 +367,7 @@ struct RadixBucketKernel {
     const std::uint64_t end = bucket + 1 < radix_digits ? scanned[std::uint64_t(bucket + 1) * tiles] : n;
     block_radix_sort(block, shared, keys + start, values != nullptr ? values + start : nullptr, keys_alt + start,
                      values != nullptr ? values_alt + start : nullptr, std::uint32_t(end - start), true, begin_bit,
-                     passes, varying);
+                     end_bit, varying);
   }
 };
 
@@ -494,26 +494,38 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
 
   // MSD path: one pass partitions by the most significant varying digit (stable), then
   // each bucket is sorted by the digits below in the cache, one block a bucket. Taken
-  // when the largest bucket fits the bound; skewed keys (one digit holding most items)
-  // take the LSD path instead, having paid one extra upsweep for the look.
-  // The average bucket counts only the top digit's values below its highest varying bit
-  // (60-bit codes in 64-bit keys: 16 buckets, not 256).
+  // when the largest bucket fits the bound. The average bucket counts only the top
+  // digit's values below its highest varying bit (60-bit codes in 64-bit keys: 16
+  // buckets, not 256). When the largest bucket is too large, the 8 bits that end at the
+  // top varying bit, wherever they lie, split the keys finer (the codes of a real scene,
+  // 4M: 256 buckets by bits 52-59, where the largest of the 16 by bits 56-59 had not fit
+  // and the sort had taken the eight LSD passes); skewed keys that still do not fit take
+  // the LSD path, having paid one or two extra upsweeps for the look. A partition digit's
+  // bits above the top one are equal in every key; the buckets sort the bits below it.
+  const std::uint64_t bucket_max = radix_bucket_max_items(device.cache_bytes(), pair_bytes);
+  auto partition_and_sort_buckets = [&](int shift) {
+    upsweep_and_scan(keys, shift);
+    device.launch("radix_sort.largest", 1, RadixLargestDigitKernel{histogram, tiles, n, largest_out});
+    std::uint32_t largest = 0;
+    device.copy_to_host(&largest, largest_out, sizeof(largest));
+    if (largest > bucket_max) return false;
+    downsweep(keys, with_values ? values : nullptr, keys_alt, values_alt, shift);
+    device.launch("radix_sort.buckets", radix_digits,
+                  RadixBucketKernel<Key, Value>{keys, with_values ? values : nullptr, keys_alt, values_alt, n, histogram,
+                                                tiles, std::uint32_t(begin_bit), std::uint32_t(shift),
+                                                Key(varying & ((Key(1) << shift) - 1))});
+    return true;
+  };
   const int top_shift = shifts[digit_count - 1];
   int top_bits = 0;
   while (top_bits < int(radix_bits) && (varying >> top_shift >> top_bits) != 0) ++top_bits;
   if (digit_count > 1 && (n >> top_bits) >= radix_msd_min_bucket_items) {
-    upsweep_and_scan(keys, top_shift);
-    device.launch("radix_sort.largest", 1, RadixLargestDigitKernel{histogram, tiles, n, largest_out});
-    std::uint32_t largest = 0;
-    device.copy_to_host(&largest, largest_out, sizeof(largest));
-    if (largest <= radix_bucket_max_items(device.cache_bytes(), pair_bytes)) {
-      downsweep(keys, with_values ? values : nullptr, keys_alt, values_alt, top_shift);
-      device.launch("radix_sort.buckets", radix_digits,
-                    RadixBucketKernel<Key, Value>{keys, with_values ? values : nullptr, keys_alt, values_alt, n,
-                                                  histogram, tiles, std::uint32_t(begin_bit),
-                                                  std::uint32_t((top_shift - begin_bit) / int(radix_bits)), varying});
+    if (partition_and_sort_buckets(top_shift)) return;
+    const int top_bit = top_shift + top_bits - 1;
+    const int finer_shift = top_bit - int(radix_bits) + 1;
+    if (top_bits < int(radix_bits) && finer_shift > begin_bit && (n >> radix_bits) >= radix_msd_min_bucket_items &&
+        partition_and_sort_buckets(finer_shift))
       return;
-    }
   }
 
   // LSD path: one pass a varying digit, ping-ponging between the caller's arrays and the
