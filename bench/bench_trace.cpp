@@ -166,7 +166,7 @@ void BM_trace(benchmark::State& state) {
     ooc::CpuSimtDevice device(options);
     const std::uint64_t total = 4 * s.hlbvh.segments.size();
     ooc::TracerConfig config;
-    // A budget below one slot is raised to one slot (the bunny's 7 treelets at 1/16).
+    // A budget below the largest segment is raised to it (the bunny's 7 treelets at 1/16).
     const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(s.hlbvh);
     const std::uint64_t asked = (tracer == 3 || tracer == 5 || tracer == 7) ? total / 4 : total / 16;
     config.serve_order = tracer == 5 || tracer == 6 ? ooc::ServeOrder::most_requested : ooc::ServeOrder::ascending_id;
@@ -174,10 +174,10 @@ void BM_trace(benchmark::State& state) {
     config.segment_budget_bytes = tracer == 2 ? 0 : (asked < least ? least : asked);
     state.counters["budget_fraction"] =
         tracer == 2 ? 1.0 : double(config.segment_budget_bytes) / double(total);
-    const std::uint64_t slots_bytes =
+    const std::uint64_t pool_bytes =
         tracer == 2 ? ooc::HlbvhTracer<ooc::CpuSimtDevice>::everything_bytes(s.hlbvh) : config.segment_budget_bytes;
-    // Room for the slots, the top nodes and table, and one batch of every ray of a frame.
-    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, slots_bytes + s.hlbvh.structure_bytes() / 8 +
+    // Room for the pool, the top nodes and table, and one batch of every ray of a frame.
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, pool_bytes + s.hlbvh.structure_bytes() / 8 +
                                                            (std::uint64_t(96) << 20));
     ooc::HlbvhTracer<ooc::CpuSimtDevice> ooc_tracer(arena, s.hlbvh, config);
     ooc::TraceStats stats;
@@ -197,7 +197,7 @@ void BM_trace(benchmark::State& state) {
                                                               benchmark::Counter::kIs1024);
     state.counters["resident_bytes"] =
         benchmark::Counter(resident, benchmark::Counter::kDefaults, benchmark::Counter::kIs1024);
-    state.counters["slots"] = double(stats.slots);
+    state.counters["resident_treelets"] = double(stats.most_resident);
   }
   state.counters["rays"] = benchmark::Counter(double(rays.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
   const double own = double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start);

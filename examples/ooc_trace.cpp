@@ -357,8 +357,8 @@ int main(int argc, char** argv) {
       tracer_config.deferred_treelets = deferred_treelets;
       const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(hlbvh);
       const std::uint64_t free = arena.free_bytes();
-      // Every treelet a slot when that leaves a quarter of the arena for the rays; else
-      // three quarters of it for slots and the treelets come and go.
+      // A pool for every treelet when that leaves a quarter of the arena for the rays; else
+      // three quarters of it, and the treelets come and go.
       tracer_config.segment_budget_bytes = everything <= free / 4 * 3 ? everything : free / 4 * 3;
       ooc::HlbvhTracer<Device> tracer(arena, hlbvh, tracer_config);
       ooc::PathTracerConfig path_config;
@@ -424,7 +424,7 @@ int main(int argc, char** argv) {
                      {"modeled_transfer_seconds_per_frame", model.seconds(per_frame)},
                      {"resident_bytes", tracer.resident_bytes()},
                      {"segment_budget_bytes", tracer_config.segment_budget_bytes},
-                     {"treelet_slots", tracer.segment_table().slots()},
+                     {"resident_treelets", tracer.segment_table().resident_count()},
                      {"image_checksum", image_hash},
                      {"nonfinite_pixels", nonfinite},
                      {"output", output_path}};

@@ -210,7 +210,7 @@ ooc::Hlbvh checked_build(const ooc::Scene& scene, std::uint32_t leaf = 1) {
 // Trace
 
 /// Closest hits of `rays` through the out-of-core tracer, with a quarter of the treelet
-/// bytes as slots (at least the least budget), so that treelets come and go.
+/// bytes as its pool (at least the least budget), so that treelets come and go.
 std::vector<Hit> trace_ooc(const ooc::Hlbvh& h, const std::vector<Ray>& rays) {
   Device device = ooc_test::make_device();
   ooc::DeviceArena<Device> arena(device, 64ull << 20);
@@ -440,7 +440,7 @@ std::vector<Ray> scaled_rays(std::vector<Ray> rays, float s) {
 double render_check(const ooc::Hlbvh& h, const ooc::Camera& camera) {
   Device device = ooc_test::make_device();
   ooc::DeviceArena<Device> arena(device, 64ull << 20);
-  ooc::TracerConfig tc;  // a slot for every treelet: the paging itself is tested by `trace_ooc`
+  ooc::TracerConfig tc;  // a pool for every treelet: the paging itself is tested by `trace_ooc`
   ooc::HlbvhTracer<Device> tracer(arena, h, tc);
   ooc::PathTracerConfig config;
   config.width = 32;

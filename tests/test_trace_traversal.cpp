@@ -127,14 +127,14 @@ void check_against_embree(const ooc::TriangleView& view, const std::vector<Ray>&
   CHECK(hits > 0);
 }
 
-/// Hits through the out-of-core tracer on `device` with `budget` bytes of segment slots.
+/// Hits through the out-of-core tracer on `device` with a segment pool of `budget` bytes.
 template <class Device>
 std::vector<Hit> trace_on(Device& device, const ooc::Hlbvh& h, const std::vector<Ray>& rays, std::uint64_t budget,
                           ooc::TraceStats* stats = nullptr, ooc::TriangleTest test = ooc::TriangleTest::watertight,
                           std::uint64_t max_batch = 1u << 20, bool preload = true,
                           ooc::ServeOrder order = ooc::ServeOrder::ascending_id,
                           std::uint32_t deferred = ooc::TracerConfig{}.deferred_treelets) {
-  // Room for every slot, the top nodes and table, and all rays at once (a shuffled device
+  // Room for the pool, the top nodes and table, and all rays at once (a shuffled device
   // poisons the whole arena at allocation: no larger than needed).
   ooc::DeviceArena<Device> arena(device, ooc::HlbvhTracer<Device>::everything_bytes(h) + 2 * h.structure_bytes() +
                                              1024 * std::uint64_t(rays.size()) + (std::uint64_t(1) << 20));
@@ -203,7 +203,7 @@ TEST_CASE("trace: closest hits agree with Embree on the bunny and procedural sce
     auto device = ooc_test::make_device();
     ooc::TraceStats stats;
     const std::vector<Hit> ours = trace_on(device, h, rays, total_treelet_bytes(h) / 4, &stats);
-    MESSAGE(spec, ": ", h.treelets.size(), " treelets, ", stats.slots, " slots, ", stats.rounds, " rounds, ",
+    MESSAGE(spec, ": ", h.treelets.size(), " treelets, at most ", stats.most_resident, " resident, ", stats.rounds, " rounds, ",
             stats.segment_uploads, " segment uploads");
     check_against_embree(view, rays, ours, spec);
     // The host in-core tracer gives the same bits.
@@ -284,7 +284,7 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
   rays.insert(rays.end(), special.begin(), special.end());
   std::vector<Hit> expect(rays.size());
   ooc::trace_hlbvh_in_core(h, rays.data(), expect.data(), rays.size());
-  const std::uint64_t slot = ooc::SegmentTable<ooc::CpuSimtDevice>::slot_bytes(h);
+  const std::uint64_t slot = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(h);  // the largest segment
   REQUIRE(h.treelets.size() > 20);
   struct Case {
     std::uint64_t budget;
@@ -295,6 +295,7 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
   };
   const auto by_id = ooc::ServeOrder::ascending_id, by_count = ooc::ServeOrder::most_requested;
   const std::uint32_t most = ooc::max_deferred_treelets;
+  // Budgets in largest segments ("slots"); smaller segments fit more.
   const std::vector<Case> cases = {{2 * slot + 100, 1u << 20, true, by_id, 8},  // two slots
                                    {0, 1u << 20, true, by_id, 8},               // everything, preloaded
                                    {2 * slot, 1u << 20, true, by_id, 0},        // two slots, suspend at the first
@@ -327,9 +328,9 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
     }
     first = false;
   }
-  // With the same two slots, passing over missing treelets takes fewer rounds than waiting
+  // With the same budget, passing over missing treelets takes fewer rounds than waiting
   // at the first (a fixed input: the rounds are deterministic).
-  MESSAGE("two slots: ", rounds[0], " rounds passing over up to 8 treelets, ", rounds[2], " waiting at the first");
+  MESSAGE("two largest segments: ", rounds[0], " rounds passing over up to 8 treelets, ", rounds[2], " waiting at the first");
   CHECK(rounds[0] < rounds[2]);
 }
 
@@ -356,6 +357,53 @@ TEST_CASE("trace: the segment table serves requests in rounds and keeps segments
   CHECK(first.resident_bytes == tracer.resident_bytes());
 }
 
+TEST_CASE("trace: the pool holds segments at their own sizes, each resident one intact where its entry says") {
+  const Bunny b;
+  const ooc::Hlbvh h = ooc_test::build_hlbvh(b.view(), 512);
+  const std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 3000, 5);
+  std::vector<Hit> expect(rays.size());
+  ooc::trace_hlbvh_in_core(h, rays.data(), expect.data(), rays.size());
+  using Table = ooc::SegmentTable<ooc::CpuSimtDevice>;
+  const std::uint64_t largest = Table::min_budget_bytes(h);
+  std::uint64_t smallest = largest;
+  for (const ooc::TreeletSegment& s : h.treelets) smallest = std::min(smallest, Table::units(s) * Table::unit_bytes);
+  REQUIRE(4 * smallest < largest);  // unequal sizes, so the pool holds more than budget / largest
+  auto device = ooc_test::make_device();
+  for (std::uint64_t budget : {largest, 3 * largest + 1000, Table::everything_bytes(h) / 3}) {
+    CAPTURE(budget);
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, std::uint64_t(64) << 20);
+    ooc::TracerConfig config;
+    config.segment_budget_bytes = budget;
+    ooc::HlbvhTracer<ooc::CpuSimtDevice> tracer(arena, h, config);
+    std::vector<Hit> hits(rays.size());
+    ooc::TraceStats stats;
+    for (int call = 0; call < 2; ++call) {
+      tracer.trace(rays.data(), hits.data(), rays.size(), &stats);
+      bool same = true;
+      for (std::size_t i = 0; i < rays.size(); ++i) same = same && ooc_test::same_hit(expect[i], hits[i]);
+      CHECK(same);
+      // Every resident segment is intact in the pool at its entry's unit (none overwritten
+      // by a later one), and the resident bytes fit the pool.
+      const Table& table = tracer.segment_table();
+      const ooc::SegmentTableView view = table.view();
+      std::uint64_t resident = 0, intact = 0;
+      for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+        const std::uint32_t e = table.entries()[k];
+        if (!ooc::page_entry::in_core(e)) continue;
+        ++resident;
+        const ooc::TreeletSegment& s = h.treelets[k];
+        const std::uint32_t* at = view.pool + std::uint64_t(ooc::page_entry::slot(e)) * view.stride_words;
+        intact += std::memcmp(at, h.segments.data() + s.offset, s.bytes()) == 0 ? 1 : 0;
+      }
+      CHECK(resident == table.resident_count());
+      CHECK(intact == resident);
+      CHECK(table.resident_segment_bytes() <= table.pool_bytes());
+      CHECK(stats.most_resident >= resident);
+      if (budget > largest) CHECK(stats.most_resident > budget / largest);
+    }
+  }
+}
+
 TEST_CASE("trace: no ray from inside a closed mesh escapes through its shared edges and vertices") {
   const ooc_test::Mesh m = ooc_test::icosphere(4, 2.0f, {1.0f, 0.5f, -0.25f});
   const ooc::Scene scene = ooc_test::mesh_scene(m);
@@ -372,7 +420,7 @@ TEST_CASE("trace: no ray from inside a closed mesh escapes through its shared ed
   }
   auto device = ooc_test::make_device();
   ooc::TraceStats stats;
-  const std::vector<Hit> hits = trace_on(device, h, rays, 3 * ooc::SegmentTable<ooc::CpuSimtDevice>::slot_bytes(h), &stats);
+  const std::vector<Hit> hits = trace_on(device, h, rays, 3 * ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(h), &stats);
   std::uint64_t misses = 0;
   for (const Hit& hit : hits) misses += hit.hit() ? 0 : 1;
   CHECK(misses == 0);
@@ -390,7 +438,7 @@ TEST_CASE("trace: a budget below the largest segment fails with the minimum; emp
   config.segment_budget_bytes = least - 1;
   try {
     ooc::HlbvhTracer<ooc::CpuSimtDevice> tracer(arena, h, config);
-    FAIL("a budget below one slot was accepted");
+    FAIL("a budget below the largest segment was accepted");
   } catch (const ooc::TraceError& e) {
     CHECK(std::string(e.what()).find("at least " + std::to_string(least) + " bytes") != std::string::npos);
   }
@@ -404,11 +452,11 @@ TEST_CASE("trace: a budget below the largest segment fails with the minimum; emp
                          ooc::TraceError);
   }
   CHECK(arena.used() == 0);
-  // A budget of exactly one slot works.
+  // A budget of exactly the largest segment works.
   config.segment_budget_bytes = least;
   {
     ooc::HlbvhTracer<ooc::CpuSimtDevice> tracer(arena, h, config);
-    CHECK(tracer.segment_table().slots() == 1);
+    CHECK(tracer.segment_table().pool_bytes() == least);
   }
   CHECK(arena.used() == 0);
   // An arena with room for the resident data and less than one ray names what one ray

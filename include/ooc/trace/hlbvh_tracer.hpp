@@ -1,19 +1,19 @@
 /// \file
 /// The out-of-core closest-hit traversal of §6 on a device: the top nodes (boxes and
 /// links) uploaded once and resident for the tracer's life; every treelet a segment of a
-/// `SegmentTable` paged into fixed slots from a byte budget; two stacks per ray, the top
+/// `SegmentTable` paged into a pool of a byte budget; two stacks per ray, the top
 /// stack kept in device memory across rounds and the treelet stack local to the kernel.
 ///
 /// A trace runs in rounds. Each round one kernel launch continues every active ray from
 /// its top stack (traverse.hpp); a ray that reaches a large root whose treelet is not in
-/// a slot raises the treelet's request bit and passes over it (up to
+/// the pool raises the treelet's request bit and passes over it (up to
 /// `TracerConfig::deferred_treelets` of them), then stops for this round, still active,
 /// with those large roots back on its top stack. Between rounds the host serves the requests
-/// that fit (segment_table.hpp: ascending treelet id, clock eviction), one copy a segment,
+/// that fit (segment_table.hpp: ascending treelet id, FIFO by place), one copy a segment,
 /// and updates the table. Every active ray ends a round with a request raised, so a round
 /// that raises none ends the batch: every top stack is empty. Each round with requests
 /// serves at least one, whose rays advance, so rounds are bounded; `max_rounds` is a last
-/// resort. Hits are bit-identical for any budget, slot order, thread count, request
+/// resort. Hits are bit-identical for any budget, placement, thread count, request
 /// order and deferral: the closest hit is the minimum of (t, sorted position) over the
 /// triangles hit.
 ///
@@ -24,6 +24,7 @@
 /// is not needed on the device).
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -43,14 +44,14 @@ namespace ooc {
 
 /// Options of the out-of-core tracer.
 struct TracerConfig {
-  /// Arena bytes for treelet slots (§6's segment pool). 0: a slot for every treelet (in-core).
+  /// Arena bytes of the treelet pool (§6's segment pool). 0: room for every treelet (in-core).
   /// At least the largest segment (rounded to 256 bytes), else TraceError.
   std::uint64_t segment_budget_bytes = 0;
   TriangleTest triangle_test = TriangleTest::watertight;  ///< Ray/triangle test (watertight by default).
   ServeOrder serve_order = ServeOrder::ascending_id;     ///< Which requests a round serves first.
   std::uint64_t max_rounds = 1u << 20;                    ///< Last-resort cap on rounds of one batch.
   std::uint64_t max_batch_rays = 1u << 20;                ///< Most rays on the device at once.
-  /// When every treelet has a slot, upload them all before the first round (one round a
+  /// When the pool holds every treelet, upload them all before the first round (one round a
   /// batch instead of one per treelet a ray meets in turn).
   bool preload_when_fits = true;
   /// Large roots a ray may pass over in a round when their treelets are not resident (their
@@ -72,9 +73,9 @@ struct TraceStats {
   std::uint64_t segment_bytes_up = 0;  ///< Their bytes.
   std::uint64_t bytes_up = 0;          ///< Every byte host -> device (rays, tables, segments).
   std::uint64_t bytes_down = 0;        ///< Every byte device -> host (tables, hits).
-  std::uint64_t resident_bytes = 0;    ///< Device bytes the tracer holds for its life (top nodes, table, slots).
+  std::uint64_t resident_bytes = 0;    ///< Device bytes the tracer holds for its life (top nodes, table, pool).
   std::uint64_t batch_bytes = 0;       ///< Device bytes of one batch's ray buffers.
-  std::uint64_t slots = 0;             ///< Treelet slots.
+  std::uint64_t most_resident = 0;     ///< Most treelets resident at once (after a serve).
 };
 
 namespace detail {
@@ -160,8 +161,8 @@ struct TraceRoundKernel {
 template <class Device>
 class HlbvhTracer {
  public:
-  /// Uploads the top nodes and the segment descriptors, takes the slots of
-  /// `config.segment_budget_bytes`; throws TraceError (a budget below one slot: the message
+  /// Uploads the top nodes and the segment descriptors, takes the pool of
+  /// `config.segment_budget_bytes`; throws TraceError (a budget below the largest segment: the message
   /// names the least), ArenaOverflow, or std::length_error (a hierarchy too deep).
   HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
       : arena_(arena), h_(h), depths_(checked_depths(h)), config_(checked_config(config, depths_)),
@@ -188,9 +189,9 @@ class HlbvhTracer {
 
   /// The options.
   const TracerConfig& config() const { return config_; }
-  /// The segment table (slots, residency).
+  /// The segment table (pool, residency).
   const SegmentTable<Device>& segment_table() const { return table_; }
-  /// Device bytes held for the tracer's life: top nodes, segment descriptors, table, slots.
+  /// Device bytes held for the tracer's life: top nodes, segment descriptors, table, pool.
   std::uint64_t resident_bytes() const {
     return DeviceArena<Device>::template footprint<Aabb>(top_boxes_.size) +
            DeviceArena<Device>::template footprint<NodeLink>(top_links_.size) + table_.device_bytes();
@@ -199,17 +200,15 @@ class HlbvhTracer {
   std::uint64_t bytes_per_ray() const {
     return sizeof(Ray) + sizeof(Hit) + 4 + 4 * std::uint64_t(top_stack_entries(depths_, config_.deferred_treelets));
   }
-  /// Segment budget that gives every treelet a slot (what `segment_budget_bytes = 0` takes).
-  static std::uint64_t everything_bytes(const Hlbvh& h) {
-    return SegmentTable<Device>::slot_bytes(h) * std::uint64_t(h.treelets.size());
-  }
+  /// Segment budget that holds every treelet (what `segment_budget_bytes = 0` takes).
+  static std::uint64_t everything_bytes(const Hlbvh& h) { return SegmentTable<Device>::everything_bytes(h); }
 
   /// Closest hits of `rays[0, n)` into `hits[0, n)` (host arrays), in batches; `stats`
   /// (optional) gets this call's figures. Treelets stay resident from call to call.
   void trace(const Ray* rays, Hit* hits, std::uint64_t n, TraceStats* stats = nullptr) {
     TraceStats s;
     s.rays = n;
-    s.slots = table_.slots();
+    s.most_resident = table_.resident_count();
     s.resident_bytes = resident_bytes();
     const TrafficCounts before = arena_.traffic().total();
     const std::uint64_t batch = batch_rays(n);
@@ -238,8 +237,9 @@ class HlbvhTracer {
         s.requests += served.requests;
         s.segment_uploads += served.served;
         s.segment_bytes_up += served.bytes;
+        s.most_resident = std::max<std::uint64_t>(s.most_resident, table_.resident_count());
         if (served.requests == 0) break;
-        OOC_ASSERT(served.served > 0);  // at least one slot: every round with requests advances
+        OOC_ASSERT(served.served > 0);  // the first request fits: every round with requests advances
       }
       arena_.download(hits + start, d_best, "trace.hits");
     }

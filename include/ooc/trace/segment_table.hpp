@@ -1,29 +1,36 @@
 /// \file
 /// The segment table of the out-of-core traversal (§6): every treelet of an Hlbvh is one
-/// segment (its nodes with its local geometry, one contiguous run of words), paged into
-/// fixed-size device slots the way §4 pages an array. The table is a `PageTable` (one
-/// 32-bit entry a treelet: bit 31 in-core, bit 30 requested, bits 0-28 the slot), kept on
-/// the host and on the device; the host page index array records the treelet in each slot.
+/// segment (its nodes with its local geometry, one contiguous run of words), paged into a
+/// device pool the way §4 pages an array. The table is a `PageTable` (one 32-bit entry a
+/// treelet: bit 31 in-core, bit 30 requested, bits 0-28 where it lies), kept on the host
+/// and on the device.
 ///
-/// Slots are all as large as the largest segment (rounded up to the arena's 256-byte
-/// alignment), carved from one allocation of the caller's byte budget: a budget below one
-/// slot is an error that names the least budget. The segment descriptors (32 bytes a
-/// treelet) stay on the device for the whole render.
+/// The pool is the caller's byte budget, one allocation, in units of the arena's 256-byte
+/// alignment; an entry's slot field is the unit at which its segment starts. Segments
+/// take the units they need, not a slot the size of the largest: §6 pages treelets of
+/// unequal sizes (4M triangles: 404 treelets of 10 KiB to 1.3 MiB), and the largest-size
+/// slots had held 61 of them in a quarter of their bytes, where their own sizes hold
+/// ~100. A budget below the largest segment is an error that names the least budget. The
+/// segment descriptors (32 bytes a treelet) stay on the device for the whole render.
 ///
 /// Serving policy (`serve`, between rounds): the device table is copied to the host; the
 /// requested treelets are served in ascending treelet id (`ServeOrder::ascending_id`, the
 /// default) or most waiting rays first (`most_requested`: the kernel also counts the rays
-/// suspended on each treelet), as many as there are slots; each
-/// goes into the slot a clock hand points at, the hand cycling over the slots in order, so
-/// empty slots fill first and then the segment uploaded longest ago is evicted (FIFO). A
-/// round never evicts a segment it uploaded itself, and a segment that rays did not request
-/// stays resident until the hand comes round to it. A served request is always usable by
-/// the next round (nothing changes during a round), so every round with requests lets the
-/// rays waiting on at least one treelet advance: traversal cannot livelock.
+/// suspended on each treelet). Each goes where a hand points in the pool, the hand moving
+/// on past it and back to the pool's start when the segment would not fit before the end;
+/// the segments it overlaps are evicted, so free units fill first and then the segments
+/// uploaded longest ago go (FIFO by place, a clock over units). A round never evicts a
+/// segment it uploaded itself: serving stops at the first request that would, and a
+/// segment that rays did not request stays resident until the hand comes round to it. The
+/// round's first request always fits (the budget holds the largest segment), and a served
+/// request is usable by the next round (nothing changes during a round), so every round
+/// with requests lets the rays waiting on at least one treelet advance: traversal cannot
+/// livelock.
 #pragma once
 
 #include <algorithm>
 #include <cstdint>
+#include <map>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -57,8 +64,8 @@ struct SegmentTableView {
   std::uint32_t* entries;           ///< One entry a treelet (page_entry bits).
   std::uint32_t* waiting;           ///< Rays waiting on each treelet this round (null: not counted).
   const TreeletSegment* segments;   ///< One descriptor a treelet.
-  const std::uint32_t* pool;        ///< The slots, `stride_words` words each.
-  std::uint64_t stride_words;       ///< Words of one slot.
+  const std::uint32_t* pool;        ///< The pool, in units of `stride_words` words.
+  std::uint64_t stride_words;       ///< Words of one unit (an entry's slot field counts units).
 
   /// Fills treelet `k`'s view and first sorted position and returns true when it is
   /// in-core; else raises its request (once: the bit is tested first) and returns false.
@@ -85,40 +92,43 @@ struct SegmentServe {
   std::uint64_t bytes = 0;     ///< Segment bytes uploaded.
 };
 
-/// The segment table of one Hlbvh on one arena: descriptors, table and slot pool.
+/// The segment table of one Hlbvh on one arena: descriptors, table and segment pool.
 template <class Device>
 class SegmentTable {
  public:
-  /// The slot size for `h`: its largest segment, rounded up to the arena alignment.
-  static std::uint64_t slot_bytes(const Hlbvh& h) {
-    const std::uint64_t a = DeviceArena<Device>::alignment;
-    return (h.largest_segment_bytes() + a - 1) / a * a;
+  /// Bytes of a pool unit: the arena's alignment, so every segment starts aligned.
+  static constexpr std::uint64_t unit_bytes = DeviceArena<Device>::alignment;
+  /// Pool units segment `s` takes.
+  static std::uint64_t units(const TreeletSegment& s) { return (s.bytes() + unit_bytes - 1) / unit_bytes; }
+  /// The least budget for `h`: its largest segment, in whole units (0 when it has no treelet).
+  static std::uint64_t min_budget_bytes(const Hlbvh& h) {
+    return (h.largest_segment_bytes() + unit_bytes - 1) / unit_bytes * unit_bytes;
   }
-  /// The least budget that holds one slot for `h` (0 when it has no treelet).
-  static std::uint64_t min_budget_bytes(const Hlbvh& h) { return h.treelets.empty() ? 0 : slot_bytes(h); }
-  /// Slots a budget of `budget_bytes` gives for `h` (never more than its treelets).
-  static std::uint64_t slots_for(const Hlbvh& h, std::uint64_t budget_bytes) {
-    if (h.treelets.empty()) return 0;
-    const std::uint64_t slots = budget_bytes / slot_bytes(h);
-    return slots < h.treelets.size() ? slots : h.treelets.size();
+  /// The budget that holds every treelet of `h` at once.
+  static std::uint64_t everything_bytes(const Hlbvh& h) {
+    std::uint64_t total = 0;
+    for (const TreeletSegment& s : h.treelets) total += units(s);
+    return total * unit_bytes;
   }
 
-  /// The table of `h` with the slots that `budget_bytes` holds, all taken from `arena`
-  /// (descriptors uploaded now); throws TraceError naming the least budget when it holds
-  /// no slot, and ArenaOverflow when the arena cannot hold the table.
+  /// The table of `h` with a pool of `budget_bytes` (whole units, at most what holds every
+  /// treelet), all taken from `arena` (descriptors uploaded now); throws TraceError naming
+  /// the least budget when it holds no segment, and ArenaOverflow when the arena cannot
+  /// hold the table.
   SegmentTable(DeviceArena<Device>& arena, const Hlbvh& h, std::uint64_t budget_bytes,
                ServeOrder order = ServeOrder::ascending_id)
-      : arena_(arena), h_(h), order_(order), slots_(slots_for(h, budget_bytes)), stride_words_(slot_bytes(h) / 4),
-        table_(arena, h.treelets.size(), slots_for(h, budget_bytes), "trace.segment_table") {
-    if (!h.treelets.empty() && slots_ == 0)
+      : arena_(arena), h_(h), order_(order),
+        pool_units_(std::min(budget_bytes, everything_bytes(h)) / unit_bytes),
+        table_(arena, h.treelets.size(), 0, "trace.segment_table") {
+    if (!h.treelets.empty() && budget_bytes < min_budget_bytes(h))
       throw TraceError("ooc: trace: a segment budget of " + std::to_string(budget_bytes) + " bytes (" +
-                       format_bytes(budget_bytes) + ") holds no treelet slot; the largest treelet segment needs at least " +
+                       format_bytes(budget_bytes) + ") holds no treelet; the largest treelet segment needs at least " +
                        std::to_string(min_budget_bytes(h)) + " bytes (" + format_bytes(min_budget_bytes(h)) + ")");
-    if (slots_ > page_entry::max_slots) throw TraceError("ooc: trace: more segment slots than a table entry addresses");
+    if (pool_units_ > page_entry::max_slots) throw TraceError("ooc: trace: a segment pool larger than a table entry addresses");
     // Descriptors and pool stay for the table's life; a failure returns what was taken.
     DeviceSpan<TreeletSegment> segments = arena_.template allocate<TreeletSegment>(h.treelets.size(), "trace.segments");
     try {
-      pool_ = arena_.template allocate<std::uint32_t>(slots_ * stride_words_, "trace.segment_slots");
+      pool_ = arena_.template allocate<std::uint32_t>(pool_units_ * stride_words, "trace.segment_pool");
     } catch (...) {
       arena_.free(segments);
       throw;
@@ -146,11 +156,11 @@ class SegmentTable {
     arena_.free(segments_);
   }
 
-  /// Slots on the device.
-  std::uint64_t slots() const { return slots_; }
-  /// Bytes of one slot.
-  std::uint64_t slot_stride_bytes() const { return 4 * stride_words_; }
-  /// Device bytes the table holds: descriptors, entries and slots (each rounded as the arena does).
+  /// Bytes of the pool.
+  std::uint64_t pool_bytes() const { return pool_units_ * unit_bytes; }
+  /// Treelets resident now.
+  std::uint64_t resident_count() const { return resident_.size(); }
+  /// Device bytes the table holds: descriptors, entries and pool (each rounded as the arena does).
   std::uint64_t device_bytes() const {
     return DeviceArena<Device>::template footprint<TreeletSegment>(segments_.size) +
            (waiting_.data != nullptr ? DeviceArena<Device>::template footprint<std::uint32_t>(waiting_.size) : 0) +
@@ -160,7 +170,7 @@ class SegmentTable {
   /// Bytes of the segments resident now.
   std::uint64_t resident_segment_bytes() const {
     std::uint64_t bytes = 0;
-    for (std::int64_t k : table_.slot_pages()) bytes += k >= 0 ? h_.treelets[std::size_t(k)].bytes() : 0;
+    for (const auto& r : resident_) bytes += h_.treelets[r.second.treelet].bytes();
     return bytes;
   }
   /// The host copy of the entries (tests).
@@ -168,14 +178,15 @@ class SegmentTable {
 
   /// The view for kernels.
   SegmentTableView view() const {
-    return SegmentTableView{table_.device_entries().data, waiting_.data, segments_.data, pool_.data, stride_words_};
+    return SegmentTableView{table_.device_entries().data, waiting_.data, segments_.data, pool_.data, stride_words};
   }
 
-  /// When every treelet has a slot, uploads those not resident yet (ascending id) and the
-  /// table, so that traversal needs no request round; returns what it uploaded.
+  /// When the pool holds every treelet, uploads those not resident yet (ascending id) and
+  /// the table, so that traversal needs no request round; returns what it uploaded.
   SegmentServe preload_if_all_fit() {
     SegmentServe out;
-    if (slots_ < h_.treelets.size()) return out;
+    if (pool_bytes() < everything_bytes(h_)) return out;
+    ++round_;
     for (std::uint64_t k = 0; k < h_.treelets.size(); ++k)
       if (!page_entry::in_core(table_.entries()[k])) {
         out.bytes += place(k);
@@ -199,6 +210,7 @@ class SegmentTable {
       requested.push_back(k);
     }
     out.requests = requested.size();
+    ++round_;
     if (order_ == ServeOrder::most_requested && !requested.empty()) {
       // Most waiting rays first; a stable sort keeps ascending ids among equal counts.
       waiting_host_.resize(waiting_.size);
@@ -209,8 +221,9 @@ class SegmentTable {
       clear_waiting();
     }
     for (std::uint64_t k : requested) {
-      if (out.served == slots_) break;
-      out.bytes += place(k);
+      const std::uint64_t bytes = place(k);
+      if (bytes == 0) break;  // it would evict a segment of this round
+      out.bytes += bytes;
       ++out.served;
     }
     if (out.requests > 0) table_.upload("trace.segment_table");
@@ -218,16 +231,36 @@ class SegmentTable {
   }
 
  private:
-  /// Uploads treelet k into the clock hand's slot (evicting its segment); returns bytes.
+  /// A resident segment: its treelet, its units, the serving round that placed it.
+  struct Resident {
+    std::uint64_t treelet;  ///< Treelet id.
+    std::uint64_t units;    ///< Pool units it takes.
+    std::uint64_t round;    ///< `round_` when it was placed.
+  };
+
+  /// Uploads treelet k at the hand (back to the pool's start when it would not fit before
+  /// the end), evicting the segments it overlaps; returns its bytes, or 0 (and changes
+  /// nothing) when one of those was placed this round.
   std::uint64_t place(std::uint64_t k) {
-    const std::uint64_t slot = hand_;
-    hand_ = hand_ + 1 == slots_ ? 0 : hand_ + 1;
-    std::int64_t& held = table_.slot_pages()[slot];
-    if (held >= 0) table_.entries()[std::size_t(held)] = page_entry::absent;
-    held = std::int64_t(k);
     const TreeletSegment& s = h_.treelets[k];
-    arena_.upload(pool_, slot * stride_words_, h_.segments.data() + s.offset, s.words(), "trace.segment");
-    table_.entries()[k] = page_entry::resident(std::uint32_t(slot));
+    const std::uint64_t need = units(s);
+    const std::uint64_t at = hand_ + need > pool_units_ ? 0 : hand_;
+    // The residents [first, last) overlap [at, at + need): the one that starts below `at`
+    // and reaches past it, and those that start inside.
+    auto first = resident_.lower_bound(at);
+    if (first != resident_.begin()) {
+      auto before = std::prev(first);
+      if (before->first + before->second.units > at) first = before;
+    }
+    auto last = first;
+    for (; last != resident_.end() && last->first < at + need; ++last)
+      if (last->second.round == round_) return 0;
+    for (auto it = first; it != last; ++it) table_.entries()[it->second.treelet] = page_entry::absent;
+    resident_.erase(first, last);
+    resident_.emplace(at, Resident{k, need, round_});
+    hand_ = at + need;
+    arena_.upload(pool_, at * stride_words, h_.segments.data() + s.offset, s.words(), "trace.segment");
+    table_.entries()[k] = page_entry::resident(std::uint32_t(at));
     return s.bytes();
   }
 
@@ -239,15 +272,17 @@ class SegmentTable {
 
   DeviceArena<Device>& arena_;
   const Hlbvh& h_;
+  static constexpr std::uint64_t stride_words = unit_bytes / 4;  ///< Words of a pool unit.
   ServeOrder order_;
-  std::uint64_t slots_;
-  std::uint64_t stride_words_;
+  std::uint64_t pool_units_;
   PageTable<Device> table_;
   DeviceSpan<TreeletSegment> segments_{};
   DeviceSpan<std::uint32_t> pool_{};
   DeviceSpan<std::uint32_t> waiting_{};
   std::vector<std::uint32_t> waiting_host_;
-  std::uint64_t hand_ = 0;
+  std::map<std::uint64_t, Resident> resident_;  ///< By first unit.
+  std::uint64_t hand_ = 0;                       ///< The unit the next segment goes to.
+  std::uint64_t round_ = 0;                      ///< Serving rounds so far.
 };
 
 }  // namespace ooc
