@@ -7,10 +7,11 @@
 ///
 /// The pool is the caller's byte budget, one allocation, in units of the arena's 256-byte
 /// alignment; an entry's slot field is the unit at which its segment starts. Segments
-/// take the units they need, not a slot the size of the largest: §6 pages treelets of
-/// unequal sizes (4M triangles: 404 treelets of 10 KiB to 1.3 MiB), and the largest-size
-/// slots had held 61 of them in a quarter of their bytes, where their own sizes hold
-/// ~100. A budget below the largest segment is an error that names the least budget. The
+/// take the units they need, not a slot the size of the largest: the treelets §6 pages
+/// differ in size (large roots of a few to 16K triangles), and on the 4M-triangle shelves
+/// a quarter of the treelet bytes held 61 of 404 in slots of the largest size, and holds
+/// 105 at their own sizes. A budget below the largest segment is an error that names the
+/// least budget. The
 /// segment descriptors (32 bytes a treelet) stay on the device for the whole render.
 ///
 /// Serving policy (`serve`, between rounds): the device table is copied to the host; the
