@@ -197,7 +197,7 @@ void BM_trace(benchmark::State& state) {
                                                               benchmark::Counter::kIs1024);
     state.counters["resident_bytes"] =
         benchmark::Counter(resident, benchmark::Counter::kDefaults, benchmark::Counter::kIs1024);
-    state.counters["resident_treelets"] = double(stats.most_resident);
+    state.counters["most_resident_treelets"] = double(stats.most_resident);
   }
   state.counters["rays"] = benchmark::Counter(double(rays.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
   const double own = double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start);

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <sys/resource.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -370,13 +371,14 @@ int main(int argc, char** argv) {
       // The path tracer's view of the tracer: trace(), with the figures summed.
       struct CountingTracer {
         ooc::HlbvhTracer<Device>& tracer;
-        std::uint64_t rounds = 0, requests = 0, h2d = 0;
+        std::uint64_t rounds = 0, requests = 0, h2d = 0, most_resident = 0;
         void trace(const ooc::Ray* rays, ooc::Hit* hits, std::uint64_t n) {
           ooc::TraceStats st;
           tracer.trace(rays, hits, n, &st);
           rounds += st.rounds;
           requests += st.requests;
           h2d += st.bytes_up;
+          most_resident = std::max(most_resident, st.most_resident);
         }
       } traced{tracer};
       const std::uint64_t& rounds = traced.rounds;
@@ -424,7 +426,7 @@ int main(int argc, char** argv) {
                      {"modeled_transfer_seconds_per_frame", model.seconds(per_frame)},
                      {"resident_bytes", tracer.resident_bytes()},
                      {"segment_budget_bytes", tracer_config.segment_budget_bytes},
-                     {"resident_treelets", tracer.segment_table().resident_count()},
+                     {"most_resident_treelets", traced.most_resident},
                      {"image_checksum", image_hash},
                      {"nonfinite_pixels", nonfinite},
                      {"output", output_path}};

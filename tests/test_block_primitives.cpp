@@ -227,15 +227,13 @@ struct SortSegments {
   std::uint64_t* keys_alt;
   std::uint32_t* values_alt;
   const std::uint32_t* offsets;  // segments + 1
+  std::uint64_t varying;         // bits some keys of any segment differ in
   std::uint32_t begin_bit;
   std::uint32_t end_bit;
   bool in_alt;
   template <class Block>
   void operator()(Block& block, Shared& shared) const {
     const std::uint32_t first = offsets[block.index()], m = offsets[block.index() + 1] - first;
-    std::uint64_t varying = 0;
-    const std::uint64_t* src = (in_alt ? keys_alt : keys) + first;
-    for (std::uint32_t i = 0; i < m; ++i) varying |= src[i] ^ src[0];
     ooc::block_radix_sort(block, shared, keys + first, values + first, keys_alt + first, values_alt + first, m, in_alt,
                           begin_bit, end_bit, varying);
   }
@@ -245,14 +243,15 @@ struct SortSegments {
 
 TEST_CASE("block_radix_sort orders each block's run stably by a bit range, whole, partial or narrow digits") {
   std::mt19937_64 rng(21);
-  // Segments from empty to several threads' shares (1K items a share at least).
-  const std::vector<std::uint32_t> sizes = {0, 1, 2, 17, 1000, 1024, 5000, 40000};
+  // Segments from empty to every thread's share (1K items a share at least: 16K and 32K
+  // keep all 16 threads busy).
+  const std::vector<std::uint32_t> sizes = {0, 1, 2, 17, 1000, 1024, 5000, 16384, 32768};
+  const std::size_t constant_digit_segment = 6;  // its bits 16-23 are one value
   std::vector<std::uint32_t> offsets(1, 0);
   for (std::uint32_t s : sizes) offsets.push_back(offsets.back() + s);
   const std::uint32_t n = offsets.back();
-  std::vector<std::uint64_t> input(n);
-  // Few distinct values in the range (duplicates test stability); every bit outside it random.
-  for (auto& k : input) k = rng() ^ ((rng() % 64) * 0x0101010101010101ull);
+  std::vector<std::uint64_t> pool(64);
+  for (auto& v : pool) v = rng();
   struct Range {
     std::uint32_t begin, end;
   };
@@ -263,11 +262,20 @@ TEST_CASE("block_radix_sort orders each block's run stably by a bit range, whole
       CAPTURE(in_alt);
       const std::uint64_t mask = range.end - range.begin == 64 ? ~0ull : (1ull << (range.end - range.begin)) - 1;
       auto bits = [&](std::uint64_t k) { return (k >> range.begin) & mask; };
+      // The bits in the range from 64 values (duplicates test stability), every bit outside
+      // it random (it must not count); one segment's bits 16-23 constant, so that a pass the
+      // keys as a whole need is the identity there (the kernel ORs every segment's keys).
+      std::vector<std::uint64_t> input(n);
+      for (auto& k : input) k = (rng() & ~(mask << range.begin)) | ((pool[rng() % 64] & mask) << range.begin);
+      for (std::uint32_t i = offsets[constant_digit_segment]; i < offsets[constant_digit_segment + 1]; ++i)
+        input[i] = (input[i] & ~0xFF0000ull) | 0xAB0000ull;
       std::vector<std::pair<std::uint64_t, std::uint32_t>> expected(n);
       for (std::uint32_t i = 0; i < n; ++i) expected[i] = {input[i], i};
       for (std::size_t b = 0; b < sizes.size(); ++b)
         std::stable_sort(expected.begin() + offsets[b], expected.begin() + offsets[b + 1],
                          [&](const auto& x, const auto& y) { return bits(x.first) < bits(y.first); });
+      std::uint64_t varying = 0;
+      for (std::uint64_t k : input) varying |= k ^ input[0];
       for (const auto& options : ooc_test::equivalent_device_options()) {
         ooc::CpuSimtDevice device(options);
         std::vector<std::uint64_t> keys(n, 0), keys_alt(n, 0);
@@ -278,7 +286,7 @@ TEST_CASE("block_radix_sort orders each block's run stably by a bit range, whole
         }
         device.launch("test.block_radix_sort", sizes.size(),
                       SortSegments{keys.data(), values.data(), keys_alt.data(), values_alt.data(), offsets.data(),
-                                   range.begin, range.end, in_alt});
+                                   varying, range.begin, range.end, in_alt});
         bool same = true;
         for (std::uint32_t i = 0; i < n && same; ++i) same = keys[i] == expected[i].first && values[i] == expected[i].second;
         CHECK(same);

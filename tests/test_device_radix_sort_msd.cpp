@@ -79,6 +79,7 @@ TEST_CASE("radix sort MSD path: random keys of every width, around the size thre
   CHECK_FALSE(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys((1u << 17) - 1, 1), 0, 64));
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys(1u << 17, 2), 0, 64));
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys(300007, 3), 0, 64));
+  CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);  // the top digit fits: no second look
   CHECK(check_pairs<std::uint64_t, std::uint64_t>(device, random_keys(200003, 4), 0, 64));
   std::vector<std::uint32_t> keys32(250001);
   std::mt19937 rng(5);

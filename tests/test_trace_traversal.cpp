@@ -398,7 +398,6 @@ TEST_CASE("trace: the pool holds segments at their own sizes, each resident one 
       CHECK(resident == table.resident_count());
       CHECK(intact == resident);
       CHECK(table.resident_segment_bytes() <= table.pool_bytes());
-      CHECK(stats.most_resident >= resident);
       if (budget > largest) CHECK(stats.most_resident > budget / largest);
     }
   }

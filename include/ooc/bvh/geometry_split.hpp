@@ -24,6 +24,7 @@
 /// are too: vertices come out by ascending scene id within each root.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -114,19 +115,6 @@ struct PagedGatherKernel {
   }
 };
 
-/// The root of slot k: the last r with first_slot[r] <= k (binary search; R is small).
-OOC_HD inline std::uint32_t root_of_slot(const std::uint32_t* first_slot, std::uint64_t roots, std::uint64_t k) {
-  std::uint64_t lo = 0, hi = roots - 1;
-  while (lo < hi) {
-    const std::uint64_t mid = (lo + hi + 1) / 2;
-    if (first_slot[mid] <= k)
-      lo = mid;
-    else
-      hi = mid - 1;
-  }
-  return std::uint32_t(lo);
-}
-
 /// Kernel: the vertex deduplication of one root a block (Figure 8's keys, sort, VH and
 /// SVH, segmented by root). Block r writes its root's corners' scene vertex ids, less the
 /// root's least id, as keys and their corner numbers within the root as values, sorts them
@@ -187,7 +175,8 @@ struct DedupRootVerticesKernel {
         }
     });
     const std::uint32_t range = hi - lo;
-    const std::uint32_t varying = range == 0 ? 0u : 0xFFFFFFFFu >> (count_leading_zeros64(range) - 32);  // bits below range's top
+    // Every bit up to the range's top may vary.
+    const std::uint32_t varying = range == 0 ? 0u : 0xFFFFFFFFu >> (count_leading_zeros64(range) - 32);
     block_radix_sort(block, shared.sort, k, v, unique + base, values_alt + base, m, false, 0, 32, varying);
     block.phase([&](std::uint32_t t) {
       const ThreadShare s = thread_share(t, block_threads, m);
@@ -388,7 +377,7 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   device_segmented_inclusive_scan(counted, tip.data, heads.data, tip.data, m, Plus{}, std::uint32_t(0), temp.data,
                                   temp_bytes);
 
-  // STI and VI through paging (the pools are freed before the sort needs its temp).
+  // STI and VI through paging.
   RoundDriver<Device> driver(arena, paging);
   auto account = [&](const PagingStats& run) {
     ++stats.paging_runs;
@@ -421,7 +410,8 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   device.launch("stage3a.dedup", r,
                 detail::DedupRootVerticesKernel{g.first_slot.data, vi.data, keys.data, values.data, unique.data,
                                                 values_alt.data, g.local_indices.data, distinct.data});
-  const std::uint32_t vertices = device_exclusive_sum(counted, distinct.data, g.vertex_base.data, r, temp.data, temp_bytes);
+  const std::uint32_t vertices =
+      device_exclusive_sum(counted, distinct.data, g.vertex_base.data, r, temp.data, temp_bytes);
   arena.upload(g.vertex_base, r, &vertices, 1, "stage3a.vertex_base");  // the end of the last root
   g.vertices = vertices;
   {

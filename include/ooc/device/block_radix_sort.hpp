@@ -49,11 +49,11 @@ struct BlockRadixSortStorage {
 
 /// Sorts the m pairs (keys[i], values[i]) stably by the key bits [begin_bit, end_bit) in
 /// 8-bit digits from `begin_bit` up, skipping digits whose bits `varying` (the bits some
-/// keys differ in) has none of. A range that is not a whole number of digits ends with
-/// the 8 bits below `end_bit`, overlapping the digit before (a stable pass by the higher
-/// bits keeps the order the lower ones gave), so that every pass masks its digit with
-/// the constant 255: a mask in a register had made the passes 15 % slower. Only a range
-/// under 8 bits is one narrower pass. The pairs start in `keys`/`values`, or in
+/// keys differ in) has none of, and ending the range at its highest varying bit. A range
+/// that is not a whole number of digits ends with the 8 bits below its end, overlapping
+/// the digit before (a stable pass by the higher bits keeps the order the lower ones
+/// gave), so that every pass masks its digit with the constant 255: a mask in a register
+/// had made the passes 15 % slower. Only a range under 8 bits is one narrower pass. The pairs start in `keys`/`values`, or in
 /// `keys_alt`/`values_alt` when `data_in_alt`; the other pair of arrays (m items each) is
 /// the double buffer, and the result always ends in `keys`/`values`. `values` null: keys
 /// alone.
@@ -64,9 +64,15 @@ OOC_HD void block_radix_sort(Block& block, BlockRadixSortStorage<BlockThreads>& 
   static_assert(Block::threads == BlockThreads, "storage sized for another block size");
   constexpr std::uint32_t per_thread = detail::radix_digits / BlockThreads;  // digits a thread scans
   constexpr std::uint32_t full = detail::radix_digits - 1;
-  if (m == 0 || end_bit <= begin_bit) return;
+  constexpr std::uint32_t key_bits = 8 * sizeof(Key);
+  if (m == 0) return;
+  // The range ends at its highest varying bit: the bits above it are equal in every key
+  // (a root's vertex ids less its least, 17 bits: two passes, the second by bits 9-16).
+  const Key below_end = end_bit >= key_bits ? ~Key(0) : Key((Key(1) << end_bit) - 1);
+  const Key in_range = begin_bit >= end_bit ? Key(0) : Key(varying & below_end & ~Key((Key(1) << begin_bit) - 1));
+  end_bit = in_range == 0 ? begin_bit : 64 - count_leading_zeros64(std::uint64_t(in_range));
   // The passes' shifts, least significant first, those whose new bits vary only.
-  std::uint32_t shifts[8 * sizeof(Key) / detail::radix_bits];
+  std::uint32_t shifts[key_bits / detail::radix_bits];
   std::uint32_t passes = 0;
   const bool narrow = end_bit - begin_bit < detail::radix_bits;
   for (std::uint32_t covered = begin_bit; covered < end_bit;) {

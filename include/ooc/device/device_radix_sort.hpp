@@ -9,10 +9,11 @@
 ///
 /// MSD path, when the buckets that digit makes are large enough on average to pay for a
 /// block each and the largest fits a share of the device's cache (`radix_sort.largest`
-/// reads the largest back): one memory pass (the LSD pass below, by that digit) partitions
-/// the items stably into up to 256 buckets, then `radix_sort.buckets` sorts each bucket by
-/// the digits below, one block a bucket, with passes that stay in the cache (random 64-bit
-/// keys: one pass through memory instead of eight).
+/// reads the largest back; when it does not, a second look partitions by the 8 bits that
+/// end at the highest varying bit instead): one memory pass (the LSD pass below, by that
+/// digit) partitions the items stably into up to 256 buckets, then `radix_sort.buckets`
+/// sorts each bucket by the bits below, one block a bucket, with passes that stay in the
+/// cache (random 64-bit keys: one pass through memory instead of eight).
 ///
 /// LSD path otherwise (small inputs, skewed keys): a pass a varying digit, each three
 /// launches, as in Merrill and Grimshaw, "High Performance and Scalable Radix Sorting"
@@ -339,9 +340,9 @@ struct RadixDownsweepKernel {
   }
 };
 
-/// The MSD path's second step: after one pass has partitioned the items by their most
-/// significant varying digit (into `keys_alt`), block b sorts bucket b, the items of
-/// digit b, by the digits below with `block_radix_sort` (block_radix_sort.hpp): a bucket
+/// The MSD path's second step: after one pass has partitioned the items by their top
+/// varying bits (into `keys_alt`), block b sorts bucket b, the items of partition digit b,
+/// by the bits below with `block_radix_sort` (block_radix_sort.hpp): a bucket
 /// is small enough to stay in the cache (`radix_bucket_max_items`), so its passes read and
 /// write the cache instead of memory, and need no launch, device scan or per-tile
 /// histogram of their own. Every bucket ends in the caller's arrays.
@@ -523,7 +524,8 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
     if (partition_and_sort_buckets(top_shift)) return;
     const int top_bit = top_shift + top_bits - 1;
     const int finer_shift = top_bit - int(radix_bits) + 1;
-    if (top_bits < int(radix_bits) && finer_shift > begin_bit && (n >> radix_bits) >= radix_msd_min_bucket_items &&
+    // (finer_shift > top_shift - 8 >= begin_bit: two varying digits at least.)
+    if (top_bits < int(radix_bits) && (n >> radix_bits) >= radix_msd_min_bucket_items &&
         partition_and_sort_buckets(finer_shift))
       return;
   }

@@ -11,8 +11,8 @@
 /// differ in size (large roots of a few to 16K triangles), and on the 4M-triangle shelves
 /// a quarter of the treelet bytes held 61 of 404 in slots of the largest size, and holds
 /// 105 at their own sizes. A budget below the largest segment is an error that names the
-/// least budget. The
-/// segment descriptors (32 bytes a treelet) stay on the device for the whole render.
+/// least budget. The segment descriptors (32 bytes a treelet) stay on the device for the
+/// whole render.
 ///
 /// Serving policy (`serve`, between rounds): the device table is copied to the host; the
 /// requested treelets are served in ascending treelet id (`ServeOrder::ascending_id`, the
@@ -20,7 +20,8 @@
 /// suspended on each treelet). Each goes where a hand points in the pool, the hand moving
 /// on past it and back to the pool's start when the segment would not fit before the end;
 /// the segments it overlaps are evicted, so free units fill first and then the segments
-/// uploaded longest ago go (FIFO by place, a clock over units). A round never evicts a
+/// uploaded longest ago go (FIFO by place, a clock over units; approximately, since the
+/// segments in a tail the hand skipped when it wrapped stay for one more lap). A round never evicts a
 /// segment it uploaded itself: serving stops at the first request that would, and a
 /// segment that rays did not request stays resident until the hand comes round to it. The
 /// round's first request always fits (the budget holds the largest segment), and a served
@@ -31,6 +32,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <iterator>
 #include <map>
 #include <stdexcept>
 #include <string>
@@ -125,7 +127,8 @@ class SegmentTable {
       throw TraceError("ooc: trace: a segment budget of " + std::to_string(budget_bytes) + " bytes (" +
                        format_bytes(budget_bytes) + ") holds no treelet; the largest treelet segment needs at least " +
                        std::to_string(min_budget_bytes(h)) + " bytes (" + format_bytes(min_budget_bytes(h)) + ")");
-    if (pool_units_ > page_entry::max_slots) throw TraceError("ooc: trace: a segment pool larger than a table entry addresses");
+    if (pool_units_ > page_entry::max_slots)
+      throw TraceError("ooc: trace: a segment pool larger than a table entry addresses");
     // Descriptors and pool stay for the table's life; a failure returns what was taken.
     DeviceSpan<TreeletSegment> segments = arena_.template allocate<TreeletSegment>(h.treelets.size(), "trace.segments");
     try {
@@ -245,6 +248,7 @@ class SegmentTable {
   std::uint64_t place(std::uint64_t k) {
     const TreeletSegment& s = h_.treelets[k];
     const std::uint64_t need = units(s);
+    OOC_ASSERT(need > 0);  // a segment holds at least its root node
     const std::uint64_t at = hand_ + need > pool_units_ ? 0 : hand_;
     // The residents [first, last) overlap [at, at + need): the one that starts below `at`
     // and reaches past it, and those that start inside.
