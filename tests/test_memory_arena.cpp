@@ -1,10 +1,12 @@
-// The bounded device arena (ooc/memory/arena.hpp) and the page table's bit layout and
-// host/device sync (ooc/memory/page_table.hpp).
+// The bounded device arena (ooc/memory/arena.hpp), the page table's bit layout and
+// host/device sync (ooc/memory/page_table.hpp), and the large-page blocks under the device
+// memory and the host arrays (ooc/device/large_pages.hpp, ooc/memory/host_allocator.hpp).
 #include <doctest/doctest.h>
 
 #include "backends.hpp"
 
 #include <ooc/memory/arena.hpp>
+#include <ooc/memory/host_allocator.hpp>
 #include <ooc/memory/page_table.hpp>
 #include <ooc/memory/paged_array.hpp>
 
@@ -81,6 +83,44 @@ TEST_CASE("arena: overflow errors say requested, free and capacity bytes") {
   arena.free(all);
   ooc::DeviceArena<ooc::CpuSimtDevice> empty(device, 0);
   CHECK_THROWS_AS(empty.allocate<std::uint8_t>(1), ooc::ArenaOverflow);
+}
+
+TEST_CASE("large pages: blocks from 2 MiB up are 2 MiB-aligned, smaller ones 256-byte aligned; all hold their bytes") {
+  for (std::size_t bytes : {std::size_t(1), std::size_t(4095), ooc::large_page_bytes - 1, ooc::large_page_bytes,
+                            ooc::large_page_bytes + 1, 3 * ooc::large_page_bytes + 12345}) {
+    CAPTURE(bytes);
+    auto* p = static_cast<unsigned char*>(ooc::allocate_large_pages(bytes));
+    const std::uintptr_t at = reinterpret_cast<std::uintptr_t>(p);
+    CHECK(at % (bytes >= ooc::large_page_bytes ? ooc::large_page_bytes : ooc::small_block_alignment) == 0);
+    CHECK(ooc::large_pages_footprint(bytes) >= bytes);
+    CHECK(ooc::large_pages_footprint(bytes) % (bytes >= ooc::large_page_bytes ? ooc::large_page_bytes : 1) == 0);
+    for (std::size_t i = 0; i < bytes; ++i) p[i] = static_cast<unsigned char>(i * 131 + 7);
+    bool intact = true;
+    for (std::size_t i = 0; i < bytes; ++i) intact = intact && p[i] == static_cast<unsigned char>(i * 131 + 7);
+    CHECK(intact);
+    ooc::free_large_pages(p, bytes);
+  }
+  // The device's memory: an arena of 2 MiB and more starts on a 2 MiB boundary.
+  auto device = ooc_test::make_device(1);
+  ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 5 * ooc::large_page_bytes / 2);
+  const auto span = arena.allocate<std::uint8_t>(1);
+  CHECK(reinterpret_cast<std::uintptr_t>(span.data) % ooc::large_page_bytes == 0);
+  arena.free(span);
+}
+
+TEST_CASE("host vectors keep their elements through growth across the large-page size") {
+  ooc::HostVector<std::uint32_t> v;
+  std::vector<std::uint32_t> oracle;
+  for (std::uint32_t i = 0; i < (3u << 20); ++i) {  // 12 MiB: small blocks, then large ones
+    v.push_back(i * 2654435761u);
+    oracle.push_back(i * 2654435761u);
+  }
+  CHECK(std::equal(v.begin(), v.end(), oracle.begin(), oracle.end()));
+  CHECK(reinterpret_cast<std::uintptr_t>(v.data()) % ooc::large_page_bytes == 0);
+  ooc::HostVector<std::uint32_t> copy = v;
+  v.clear();
+  v.shrink_to_fit();
+  CHECK(std::equal(copy.begin(), copy.end(), oracle.begin(), oracle.end()));
 }
 
 TEST_CASE("arena: random allocations never overlap nor exceed the capacity; frees coalesce") {

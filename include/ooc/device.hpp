@@ -12,5 +12,6 @@
 #include "ooc/device/device_scan.hpp"
 #include "ooc/device/device_segmented_scan.hpp"
 #include "ooc/device/kernel.hpp"
+#include "ooc/device/large_pages.hpp"
 #include "ooc/device/operators.hpp"
 #include "ooc/device/temp_storage.hpp"

@@ -5,6 +5,7 @@
 
 #include "ooc/memory/arena.hpp"
 #include "ooc/memory/fill_kernels.hpp"
+#include "ooc/memory/host_allocator.hpp"
 #include "ooc/memory/page_table.hpp"
 #include "ooc/memory/paged_array.hpp"
 #include "ooc/memory/round_driver.hpp"

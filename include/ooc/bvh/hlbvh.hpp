@@ -19,15 +19,13 @@
 
 #include <cstdint>
 #include <cstring>
-#include <new>
 #include <stdexcept>
 #include <string>
-#include <type_traits>
-#include <utility>
 #include <vector>
 
 #include "ooc/bvh/tree.hpp"
 #include "ooc/config.hpp"
+#include "ooc/memory/host_allocator.hpp"
 #include "ooc/scene/aabb.hpp"
 
 namespace ooc {
@@ -120,35 +118,9 @@ OOC_HD inline TreeletView treelet_view(const std::uint32_t* base, const TreeletS
   return v;
 }
 
-/// `std::allocator`, except that `resize` leaves the elements it adds default-initialised
-/// (for plain words: unwritten) instead of zero-filled. The build fills every segment word
-/// by a copy from the device, so a zero-fill first was one more pass, on one thread, over
-/// the largest host array of the build.
-template <class T>
-struct DefaultInitAllocator : std::allocator<T> {
-  /// The same allocator for another type.
-  template <class U>
-  struct rebind {
-    using other = DefaultInitAllocator<U>;  ///< The rebound allocator.
-  };
-  DefaultInitAllocator() = default;
-  /// Converts from the allocator of another type (it holds no state).
-  template <class U>
-  DefaultInitAllocator(const DefaultInitAllocator<U>&) noexcept {}
-  /// Default-initialises `*p` (no zero-fill).
-  template <class U>
-  void construct(U* p) noexcept(std::is_nothrow_default_constructible<U>::value) {
-    ::new (static_cast<void*>(p)) U;
-  }
-  /// Constructs `*p` from `args`, as std::allocator does.
-  template <class U, class... Args>
-  void construct(U* p, Args&&... args) {
-    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
-  }
-};
-
-/// The words of every treelet segment (a vector whose `resize` does not zero-fill).
-using SegmentWords = std::vector<std::uint32_t, DefaultInitAllocator<std::uint32_t>>;
+/// The words of every treelet segment (on 2 MiB pages, and a `resize` that does not
+/// zero-fill: `HostAllocator`).
+using SegmentWords = HostVector<std::uint32_t>;
 
 /// The built hierarchy on the host.
 struct Hlbvh {

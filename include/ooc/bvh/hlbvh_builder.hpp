@@ -205,7 +205,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     return h;
   }
   // Host arrays that a stage fills whole before anything reads them are not zero-filled.
-  std::vector<std::uint64_t, DefaultInitAllocator<std::uint64_t>> codes(n);
+  HostVector<std::uint64_t> codes(n);
   h.triangle_ids.resize(n);
   {
     // Setup: the codes alone (boxes are refit from the local geometry in stage 3b).
@@ -227,8 +227,8 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     BuildStageFigures s = stage("sort");
     const auto start = std::chrono::steady_clock::now();
     std::iota(h.triangle_ids.begin(), h.triangle_ids.end(), 0u);
-    std::vector<std::uint64_t, DefaultInitAllocator<std::uint64_t>> scratch_codes(n);
-    std::vector<std::uint32_t, DefaultInitAllocator<std::uint32_t>> scratch_ids(n);
+    HostVector<std::uint64_t> scratch_codes(n);
+    HostVector<std::uint32_t> scratch_ids(n);
     OutOfCoreSortConfig sort_config;
     sort_config.bucket_pairs = config.sort_bucket_pairs;
     sort_config.sample_stride = p;

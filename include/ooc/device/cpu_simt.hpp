@@ -30,6 +30,7 @@
 
 #include "ooc/config.hpp"
 #include "ooc/device/kernel.hpp"
+#include "ooc/device/large_pages.hpp"
 
 namespace ooc {
 
@@ -358,11 +359,11 @@ class CpuSimtDevice {
     stats.seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   }
 
-  /// Allocates `bytes` of device memory (uninitialised). Only the arena calls this.
+  /// Allocates `bytes` of device memory (uninitialised), on 2 MiB pages where the OS gives
+  /// them (`large_pages.hpp`), as a GPU maps its memory. Only the arena calls this.
   void* allocate(std::size_t bytes) {
-    std::size_t rounded = (bytes + allocation_alignment - 1) / allocation_alignment * allocation_alignment;
-    void* p = std::aligned_alloc(allocation_alignment, rounded > 0 ? rounded : allocation_alignment);
-    if (p == nullptr) throw std::bad_alloc();
+    const std::size_t rounded = rounded_allocation(bytes);
+    void* p = allocate_large_pages(rounded);
     // Device memory is resident when cudaMalloc returns: touch every page now (in
     // parallel, where each thread will use it), so first-touch page faults do not land
     // in the kernels that happen to use fresh memory first and distort their timing.
@@ -376,8 +377,9 @@ class CpuSimtDevice {
     }
     return p;
   }
-  /// Frees memory from `allocate`.
-  void deallocate(void* p) { std::free(p); }
+  /// Frees memory from `allocate(bytes)` (the same `bytes`, as `cudaFree` needs no size
+  /// but `munmap` does).
+  void deallocate(void* p, std::size_t bytes) { free_large_pages(p, rounded_allocation(bytes)); }
   /// Copies `bytes` from host memory to device memory.
   void copy_to_device(void* device_dst, const void* host_src, std::size_t bytes) {
     if (bytes == 0) return;
@@ -414,6 +416,10 @@ class CpuSimtDevice {
   }
 
  private:
+  /// Bytes an allocation of `bytes` takes: whole `allocation_alignment` units, at least one.
+  static std::size_t rounded_allocation(std::size_t bytes) {
+    return bytes == 0 ? allocation_alignment : (bytes + allocation_alignment - 1) / allocation_alignment * allocation_alignment;
+  }
   /// A large copy runs on every worker, as a GPU's copy engine runs beside the host: a
   /// one-thread memcpy would make the emulator's transfers, not its kernels, the cost.
   void copy(void* dst, const void* src, std::size_t bytes) {

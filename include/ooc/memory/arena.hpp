@@ -115,7 +115,7 @@ class DeviceArena {
   DeviceArena& operator=(const DeviceArena&) = delete;
   /// Returns the one device allocation.
   ~DeviceArena() {
-    if (base_ != nullptr) device_.deallocate(base_);
+    if (base_ != nullptr) device_.deallocate(base_, std::size_t(capacity_));
   }
 
   /// The device policy the arena allocates on and launches with.
