@@ -22,6 +22,7 @@
 #include <memory>
 #include <random>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "embree_tracer.hpp"
@@ -53,6 +54,37 @@ nlohmann::json stage_json(const ooc::BuildStageFigures& s) {
           {"d2h_bytes", s.traffic.to_host.bytes},
           {"transfers", s.traffic.transfers()},
           {"rounds", s.rounds}};
+}
+
+/// The device's kernels since its statistics were last reset, slowest first (ties by label).
+std::vector<std::pair<std::string, ooc::KernelStats>> kernels_by_time(const Device& device) {
+  std::vector<std::pair<std::string, ooc::KernelStats>> list(device.kernel_stats().begin(), device.kernel_stats().end());
+  std::stable_sort(list.begin(), list.end(),
+                   [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
+  return list;
+}
+
+/// `kernels` as a JSON list of {name, launches, blocks, seconds}.
+nlohmann::json kernels_json(const std::vector<std::pair<std::string, ooc::KernelStats>>& kernels) {
+  nlohmann::json list = nlohmann::json::array();
+  for (const auto& [name, k] : kernels)
+    list.push_back({{"name", name}, {"launches", k.launches}, {"blocks", k.blocks}, {"seconds", k.seconds}});
+  return list;
+}
+
+/// Prints the `limit` slowest of `kernels` (`what`: "build" or "render") with their share
+/// of `seconds`, the phase's wall time.
+void print_kernels(const char* what, const std::vector<std::pair<std::string, ooc::KernelStats>>& kernels,
+                   std::uint32_t limit, double seconds) {
+  if (limit == 0 || kernels.empty()) return;
+  std::printf("  %s kernels, slowest first (%zu labels):\n  %-28s %9s %6s %10s %12s\n", what, kernels.size(),
+              "kernel", "seconds", "share", "launches", "blocks");
+  for (std::size_t i = 0; i < kernels.size() && i < limit; ++i) {
+    const ooc::KernelStats& k = kernels[i].second;
+    std::printf("  %-28s %9.4f %5.1f%% %10llu %12llu\n", kernels[i].first.c_str(), k.seconds,
+                seconds > 0 ? 100.0 * k.seconds / seconds : 0.0, (unsigned long long)k.launches,
+                (unsigned long long)k.blocks);
+  }
 }
 
 /// Scenes below this many triangles are validated unless --no-validate.
@@ -131,6 +163,7 @@ int main(int argc, char** argv) {
   std::string size_text = "512x384", camera_text, output_path = "ooc_trace.png";
   std::uint32_t spp = 16, bounces = 5;
   std::uint64_t check_rays = 0;
+  std::uint32_t kernel_rows = 0;
   std::string triangle_test_name = "watertight";
   std::uint32_t deferred_treelets = ooc::TracerConfig{}.deferred_treelets;
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
@@ -191,6 +224,10 @@ int main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::Range(0u, ooc::max_deferred_treelets));
   app.add_option("--check", check_rays, "trace this many random rays through Embree too and report the agreement");
+  app.add_option("--kernels", kernel_rows,
+                 "print the N slowest kernels of the build and of the render, from the device's own clocks "
+                 "(the JSON lists them all)")
+      ->capture_default_str();
   app.add_flag("--validate", validate, "validate the tree (default below 10M triangles)");
   app.add_flag("--no-validate", no_validate, "skip the validation");
   try {
@@ -285,6 +322,7 @@ int main(int argc, char** argv) {
   ooc::DeviceArena<Device>& arena = *arena_owner;
   ooc::Hlbvh hlbvh;
   ooc::HlbvhBuildStats build;
+  device.reset_kernel_stats();
   try {
     std::uint32_t done = 0;
     config.progress = [&](const ooc::BuildStageFigures& s) {
@@ -299,6 +337,8 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "\nooc_trace: %s\n", e.what());
     return 1;
   }
+  const auto build_kernels = kernels_by_time(device);
+  device.reset_kernel_stats();
 
   // The tree in canonical form: its checksum, SAH cost and (by default) the validator.
   const ooc::BvhTree tree = ooc::hlbvh_canonical_tree(hlbvh);
@@ -336,6 +376,7 @@ int main(int argc, char** argv) {
   std::printf("  peak arena %s of %s, peak host %s\n", ooc::format_bytes(build.peak_arena_bytes).c_str(),
               ooc::format_bytes(arena.capacity()).c_str(), ooc::format_bytes(peak_host_bytes()).c_str());
   if (run_validation) std::printf("  validation: %s\n", report.summary().c_str());
+  print_kernels("build", build_kernels, kernel_rows, seconds);
 
   // The render (§6-§7): the treelets paged through the same arena, now empty.
   nlohmann::json render_json, check_json;
@@ -396,6 +437,7 @@ int main(int argc, char** argv) {
                      ooc::format_bytes(h2d) + " up");
       }
       std::fprintf(stderr, "\n");
+      const auto render_kernels = kernels_by_time(device);
       const ooc::Image image = renderer.image();
       ooc::write_image(output_path, image);
       const std::uint64_t image_hash = ooc::image_checksum(image);
@@ -410,6 +452,7 @@ int main(int argc, char** argv) {
                   double(rounds) / spp, double(requests) / spp, ooc::format_bytes(h2d / spp).c_str(),
                   ooc::format_bytes(tracer.resident_bytes()).c_str(), output_path.c_str(),
                   (unsigned long long)image_hash, (unsigned long long)nonfinite);
+      print_kernels("render", render_kernels, kernel_rows, seconds);
       render_json = {{"frames", renderer.frames()},
                      {"spp", spp},
                      {"width", width},
@@ -429,7 +472,8 @@ int main(int argc, char** argv) {
                      {"most_resident_treelets", traced.most_resident},
                      {"image_checksum", image_hash},
                      {"nonfinite_pixels", nonfinite},
-                     {"output", output_path}};
+                     {"output", output_path},
+                     {"kernels", kernels_json(render_kernels)}};
       render_ok = nonfinite == 0;
       if (check_rays > 0) {
         const CheckFigures c = check_against_embree(scene, tracer, check_rays);
@@ -509,6 +553,7 @@ int main(int argc, char** argv) {
                          {{"paging_runs", build.stage3a.paging_runs},
                           {"paging_rounds", build.stage3a.paging_rounds},
                           {"pages_uploaded", build.stage3a.pages_uploaded}}}};
+    b["kernels"] = kernels_json(build_kernels);
     if (run_validation) {
       b["valid"] = report.ok();
       b["validation_failures"] = report.failures;
