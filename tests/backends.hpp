@@ -26,6 +26,16 @@ inline ooc::CpuSimtDevice make_device(int threads = 0, std::uint64_t seed = 0x24
   return ooc::CpuSimtDevice(options);
 }
 
+/// The default device of this run with a fixed cache of `cache_bytes` (what the radix
+/// sort's choice of path depends on), for tests that check which path a sort takes: the
+/// machine's own cache (16 MiB on one VM, 32 MiB on another) must not decide them.
+inline ooc::CpuSimtDevice make_device_with_cache(std::size_t cache_bytes) {
+  ooc::CpuSimtOptions options;
+  options.shuffle = shuffled_run();
+  options.cache_bytes = cache_bytes;
+  return ooc::CpuSimtDevice(options);
+}
+
 /// Devices whose results must be bit-identical: 1 and 2 worker threads, in order and
 /// shuffled (two seeds).
 inline std::vector<ooc::CpuSimtOptions> equivalent_device_options() {

@@ -3,7 +3,8 @@
 // and the LSD fallback it takes for small inputs and for buckets over the cache bound.
 // Each case checks which path ran (the launch labels), so that a change of threshold
 // cannot quietly leave a path untested; the bound is set through CpuSimtOptions::
-// cache_bytes (a bucket and its double buffer may take a quarter of the cache).
+// cache_bytes (a bucket and its double buffer may take a quarter of the cache): every
+// device here has a fixed cache, so that the machine's own does not pick the path.
 #include <doctest/doctest.h>
 
 #include <algorithm>
@@ -31,6 +32,10 @@ struct Temp {
 std::size_t cache_for_bucket(std::uint64_t bucket_pairs, std::size_t pair_bytes) {
   return std::size_t(bucket_pairs) * 4 * 2 * pair_bytes;
 }
+
+// The cache the first cases are written for (a bound of 349K 12-byte pairs, 262K 16-byte
+// ones): a common server L3, fixed so that the path checks hold on any machine.
+constexpr std::size_t reference_cache_bytes = std::size_t(32) << 20;
 
 bool took_msd(const ooc::CpuSimtDevice& device) { return device.kernel_stats().count("radix_sort.buckets") != 0; }
 
@@ -74,7 +79,7 @@ std::vector<std::uint64_t> random_keys(std::uint64_t n, std::uint64_t seed) {
 }  // namespace
 
 TEST_CASE("radix sort MSD path: random keys of every width, around the size threshold") {
-  ooc::CpuSimtDevice device = ooc_test::make_device();
+  ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(reference_cache_bytes);
   // 256 buckets: the MSD path from 512 items a bucket on average (2^17 items).
   CHECK_FALSE(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys((1u << 17) - 1, 1), 0, 64));
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys(1u << 17, 2), 0, 64));
@@ -98,7 +103,7 @@ TEST_CASE("radix sort MSD path: random keys of every width, around the size thre
 }
 
 TEST_CASE("radix sort MSD path: bit ranges, a narrow top digit, 60-bit codes") {
-  ooc::CpuSimtDevice device = ooc_test::make_device();
+  ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(reference_cache_bytes);
   const std::vector<std::uint64_t> keys = random_keys(200003, 7);
   // Bits [3, 45): digits at 3, 11, ..., 35 and a 2-bit top digit at 43 (four buckets).
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, keys, 3, 45));
@@ -113,7 +118,7 @@ TEST_CASE("radix sort MSD path: bit ranges, a narrow top digit, 60-bit codes") {
 }
 
 TEST_CASE("radix sort MSD path: buckets with constant digits, empty buckets, duplicates") {
-  ooc::CpuSimtDevice device = ooc_test::make_device();
+  ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(reference_cache_bytes);
   std::mt19937_64 rng(8);
   const std::uint64_t n = 180001;
   std::vector<std::uint64_t> keys(n);
@@ -152,9 +157,7 @@ TEST_CASE("radix sort: the largest bucket decides between the MSD and LSD paths"
   }));
   for (std::uint64_t bound : {largest - 1, largest}) {
     CAPTURE(bound);
-    ooc::CpuSimtOptions options;
-    options.cache_bytes = cache_for_bucket(bound, pair_bytes);
-    ooc::CpuSimtDevice device(options);
+    ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(cache_for_bucket(bound, pair_bytes));
     CHECK(ooc::detail::radix_bucket_max_items(device.cache_bytes(), pair_bytes) == bound);
     // Streaming stores either way: the sort's data exceeds this small cache.
     CHECK(2 * n * pair_bytes > device.cache_bytes());
@@ -163,11 +166,9 @@ TEST_CASE("radix sort: the largest bucket decides between the MSD and LSD paths"
   }
   // The bound from a real cache takes balanced keys; a tiny one leaves them to the LSD
   // passes.
-  for (std::size_t cache : {std::size_t(1), std::size_t(32) << 20}) {
+  for (std::size_t cache : {std::size_t(1), reference_cache_bytes}) {
     CAPTURE(cache);
-    ooc::CpuSimtOptions options;
-    options.cache_bytes = cache;
-    ooc::CpuSimtDevice device(options);
+    ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(cache);
     CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys(n, 10), 0, 64) == (cache > 1));
   }
 }
@@ -185,9 +186,7 @@ TEST_CASE("radix sort: a top digit too coarse for the bound partitions by the 8 
   const std::vector<std::uint64_t> keys = random_keys(n, 12);
   for (std::uint64_t bound : {std::uint64_t(4096), std::uint64_t(64)}) {
     CAPTURE(bound);
-    ooc::CpuSimtOptions options;
-    options.cache_bytes = cache_for_bucket(bound, pair_bytes);
-    ooc::CpuSimtDevice device(options);
+    ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(cache_for_bucket(bound, pair_bytes));
     CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, codes, 0, 64) == (bound == 4096));
     CHECK(device.kernel_stats().at("radix_sort.largest").launches == 2);
     CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, keys, 0, 12) == (bound == 4096));
@@ -203,7 +202,8 @@ TEST_CASE("radix sort MSD path is bit-identical on every equivalent device") {
   for (const auto& keys_in : {random_keys(n, 12), skewed}) {
     std::vector<std::uint64_t> first_keys;
     std::vector<std::uint32_t> first_values;
-    for (const auto& options : ooc_test::equivalent_device_options()) {
+    for (ooc::CpuSimtOptions options : ooc_test::equivalent_device_options()) {
+      options.cache_bytes = reference_cache_bytes;
       ooc::CpuSimtDevice device(options);
       std::vector<std::uint64_t> keys = keys_in;
       std::vector<std::uint32_t> values(n);
