@@ -1,5 +1,6 @@
-// The branch-light boxes of the setup and refit kernels (corner_box, box_union) equal
-// Aabb::grow bit for bit — signed zeros, infinities, denormals, and for corners NaN — on
+// The branch-light boxes of the setup and refit kernels (corner_box, box_union), in both
+// forms (the SSE2 lanes where the host has them, and the scalar one other back ends use),
+// equal Aabb::grow bit for bit — signed zeros, infinities, denormals, and for corners NaN — on
 // every combination of awkward coordinates and on random ones: the build's output must
 // not change by a bit for them.
 #include <doctest/doctest.h>
@@ -51,6 +52,7 @@ TEST_CASE("boxes: corner_box equals growing the empty box by each corner, NaN an
       for (float c : v) {
         const ooc::Vec3f p0{a, b, c}, p1{b, c, a}, p2{c, a, b};
         mismatches += same_bits(ooc::corner_box(p0, p1, p2), grown(p0, p1, p2)) ? 0 : 1;
+        mismatches += same_bits(ooc::detail::corner_box_scalar(p0, p1, p2), grown(p0, p1, p2)) ? 0 : 1;
         ++cases;
       }
   CHECK(cases == v.size() * v.size() * v.size());
@@ -64,6 +66,7 @@ TEST_CASE("boxes: corner_box equals growing the empty box by each corner, NaN an
     for (float& f : x) f = (rng() & 3) == 0 ? v[std::size_t(pick(rng))] : real(rng);
     const ooc::Vec3f p0{x[0], x[1], x[2]}, p1{x[3], x[4], x[5]}, p2{x[6], x[7], x[8]};
     mismatches += same_bits(ooc::corner_box(p0, p1, p2), grown(p0, p1, p2)) ? 0 : 1;
+    mismatches += same_bits(ooc::detail::corner_box_scalar(p0, p1, p2), grown(p0, p1, p2)) ? 0 : 1;
   }
   CHECK(mismatches == 0);
 }
@@ -80,10 +83,13 @@ TEST_CASE("boxes: box_union equals growing the empty box by both boxes, for boxe
           oracle.grow(x);
           oracle.grow(y);
           mismatches += same_bits(ooc::box_union(x, y), oracle) ? 0 : 1;
+          mismatches += same_bits(ooc::detail::box_union_scalar(x, y), oracle) ? 0 : 1;
         }
   CHECK(mismatches == 0);
   // The empty box is the identity, as for grow.
   const ooc::Aabb x{{-0.0f, 0.0f, 1.0f}, {0.0f, -0.0f, 2.0f}};
   CHECK(same_bits(ooc::box_union(ooc::Aabb::empty(), x), x));
   CHECK(same_bits(ooc::box_union(x, ooc::Aabb::empty()), x));
+  CHECK(same_bits(ooc::detail::box_union_scalar(ooc::Aabb::empty(), x), x));
+  CHECK(same_bits(ooc::detail::box_union_scalar(x, ooc::Aabb::empty()), x));
 }

@@ -174,6 +174,41 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
   }
 }
 
+TEST_CASE("setup: corners at signed zeros, denormals and the float range reduce to the serial bounds") {
+  // The bounds pass folds its minima four slots a register where the host has SSE2
+  // (integer order keys): coordinates where a minimum is easy to get wrong by a bit.
+  const float big = std::numeric_limits<float>::max(), tiny = std::numeric_limits<float>::denorm_min();
+  // Sets whose bounds and centroid bounds land on a signed zero, a denormal or the range.
+  const std::vector<std::vector<float>> sets = {{0.0f, -0.0f},         {-0.0f, 1.0f},       {0.0f, -1.0f},
+                                                {tiny, -tiny, 0.0f},   {-0.0f, tiny, 2.5f}, {big, -big, -0.0f},
+                                                {0.0f, -0.0f, tiny, -tiny, 1.0f, -1.0f, 2.5f, big, -big}};
+  for (const std::vector<float>& values : sets) {
+    const std::uint64_t k = values.size();
+    CAPTURE(k);
+    // Every ordered triple of values as a vertex, padded to a whole triangle by repeating
+    // the first; each triangle three consecutive vertices.
+    const std::uint64_t triangles = (k * k * k + 2) / 3, vertices = 3 * triangles;
+    ooc::Scene scene = ooc::Scene::allocate(ooc::SceneLayout::make(vertices, triangles));
+    float* p = scene.mutable_positions();
+    for (std::uint64_t v = 0; v < vertices; ++v) {
+      const std::uint64_t w = v < k * k * k ? v : 0;
+      p[3 * v] = values[w % k];
+      p[3 * v + 1] = values[w / k % k];
+      p[3 * v + 2] = values[w / (k * k)];
+    }
+    std::uint32_t* idx = static_cast<std::uint32_t*>(scene.mutable_indices());
+    for (std::uint64_t i = 0; i < 3 * triangles; ++i) idx[i] = std::uint32_t(i);
+    scene.set_bounds(scene.compute_bounds());
+    ooc::CpuSimtDevice device = ooc_test::make_device();
+    // The whole scene a bucket, and a few triangles a bucket.
+    for (std::uint64_t bucket : {std::uint64_t(0), std::uint64_t(7)}) {
+      CAPTURE(bucket);
+      const Setup s = run_setup(device, scene, ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(triangles) + 4096, bucket);
+      check_against_serial(scene, s);
+    }
+  }
+}
+
 TEST_CASE("setup: extreme scenes give codes in range, and an arena too small is an error") {
   ooc_test::TempDir dir;
   // Coordinates at both ends of the float range, signed zeros, subnormals, and a mesh offset by 1e7.

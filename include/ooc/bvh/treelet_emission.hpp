@@ -22,6 +22,7 @@
 #include "ooc/device/operators.hpp"
 #include "ooc/memory/arena.hpp"
 #include "ooc/scene/aabb.hpp"
+#include "ooc/scene/box_lanes.hpp"
 #include "ooc/scene/setup_kernels.hpp"
 
 namespace ooc {
@@ -199,11 +200,24 @@ OOC_HD inline float union_hi(float a, float b) {
 }
 }  // namespace detail
 
+namespace detail {
+/// `box_union` in scalar code, for back ends without `OOC_BOX_LANES` (and its test).
+OOC_HD inline Aabb box_union_scalar(const Aabb& a, const Aabb& b) {
+  return Aabb{{union_lo(a.lo.x, b.lo.x), union_lo(a.lo.y, b.lo.y), union_lo(a.lo.z, b.lo.z)},
+              {union_hi(a.hi.x, b.hi.x), union_hi(a.hi.y, b.hi.y), union_hi(a.hi.z, b.hi.z)}};
+}
+}  // namespace detail
+
 /// The union of two boxes with no NaN coordinate (every box the refit makes: a corner box
-/// ignores NaN), bit for bit `Aabb::empty()` grown by `a`, then `b`.
+/// ignores NaN), bit for bit `Aabb::empty()` grown by `a`, then `b`; the three axes at once
+/// where the host has SSE2 (box_lanes.hpp: 4M triangles, stage 3b's refit 90 -> 48 ms).
 OOC_HD inline Aabb box_union(const Aabb& a, const Aabb& b) {
-  return Aabb{{detail::union_lo(a.lo.x, b.lo.x), detail::union_lo(a.lo.y, b.lo.y), detail::union_lo(a.lo.z, b.lo.z)},
-              {detail::union_hi(a.hi.x, b.hi.x), detail::union_hi(a.hi.y, b.hi.y), detail::union_hi(a.hi.z, b.hi.z)}};
+#if OOC_BOX_LANES
+  return box_lanes::to_box(box_lanes::union_lo(box_lanes::load_lo(a), box_lanes::load_lo(b)),
+                           box_lanes::union_hi(box_lanes::load_hi(a), box_lanes::load_hi(b)));
+#else
+  return detail::box_union_scalar(a, b);
+#endif
 }
 
 /// Kernel: block r writes treelet r's segment (hlbvh.hpp) at word `segment_offset[r]` of
