@@ -11,6 +11,7 @@
 #pragma once
 
 #include <cstdint>
+#include <cstring>
 
 #include "ooc/scene/aabb.hpp"
 
@@ -26,8 +27,11 @@ namespace ooc::box_lanes {
 
 /// (p.x, p.y, p.z, 0) without reading past the point's 12 bytes.
 inline __m128 load_point(const Vec3f& p) {
-  const __m128 xy = _mm_castpd_ps(_mm_load_sd(reinterpret_cast<const double*>(&p.x)));
-  return _mm_movelh_ps(xy, _mm_load_ss(&p.z));
+  // x and y as one 8-byte load (memcpy: a point is only 4-byte aligned, and _mm_load_sd
+  // reads through a double pointer).
+  double xy;
+  std::memcpy(&xy, &p.x, sizeof xy);
+  return _mm_movelh_ps(_mm_castpd_ps(_mm_set_sd(xy)), _mm_load_ss(&p.z));
 }
 /// A box's lo side (x, y, z, hi.x), read within its 24 bytes.
 inline __m128 load_lo(const Aabb& b) { return _mm_loadu_ps(&b.lo.x); }
