@@ -198,9 +198,6 @@ OOC_HD inline float union_hi(float a, float b) {
   const std::uint32_t zero = 0u - std::uint32_t(m == 0.0f);
   return bits_float((float_bits(m) & ~(zero & 0x80000000u)) | (float_bits(a) & float_bits(b) & zero & 0x80000000u));
 }
-}  // namespace detail
-
-namespace detail {
 /// `box_union` in scalar code, for back ends without `OOC_BOX_LANES` (and its test).
 OOC_HD inline Aabb box_union_scalar(const Aabb& a, const Aabb& b) {
   return Aabb{{union_lo(a.lo.x, b.lo.x), union_lo(a.lo.y, b.lo.y), union_lo(a.lo.z, b.lo.z)},
@@ -210,7 +207,7 @@ OOC_HD inline Aabb box_union_scalar(const Aabb& a, const Aabb& b) {
 
 /// The union of two boxes with no NaN coordinate (every box the refit makes: a corner box
 /// ignores NaN), bit for bit `Aabb::empty()` grown by `a`, then `b`; the three axes at once
-/// where the host has SSE2 (box_lanes.hpp: 4M triangles, stage 3b's refit 90 -> 48 ms).
+/// where the host has SSE2 (box_lanes.hpp: 4M triangles, stage 3b's refit 91 -> 41 ms).
 OOC_HD inline Aabb box_union(const Aabb& a, const Aabb& b) {
 #if OOC_BOX_LANES
   return box_lanes::to_box(box_lanes::union_lo(box_lanes::load_lo(a), box_lanes::load_lo(b)),

@@ -80,9 +80,6 @@ OOC_HD inline float corner_hi(float a, float b, float c) {
       std::uint32_t(float_bits(a) == 0u) | std::uint32_t(float_bits(b) == 0u) | std::uint32_t(float_bits(c) == 0u);
   return bits_float(float_bits(m) & ~((pos_zero & std::uint32_t(m == 0.0f)) << 31));
 }
-}  // namespace detail
-
-namespace detail {
 /// `corner_box` in scalar code, for back ends without `OOC_BOX_LANES` (and its test).
 OOC_HD inline Aabb corner_box_scalar(const Vec3f& p0, const Vec3f& p1, const Vec3f& p2) {
   return Aabb{{corner_lo(p0.x, p1.x, p2.x), corner_lo(p0.y, p1.y, p2.y), corner_lo(p0.z, p1.z, p2.z)},
@@ -93,7 +90,7 @@ OOC_HD inline Aabb corner_box_scalar(const Vec3f& p0, const Vec3f& p1, const Vec
 /// The box of a triangle's corners, bit for bit `Aabb::empty()` grown by `p0`, `p1`, `p2`
 /// in turn (NaN coordinates ignored, -0 below +0), at a fraction of its cost in the
 /// setup and refit kernels (see `detail::corner_lo`); the three axes at once where the
-/// host has SSE2 (box_lanes.hpp: 4M triangles, the setup's bounds pass 84 -> 34-48 ms).
+/// host has SSE2 (box_lanes.hpp).
 OOC_HD inline Aabb corner_box(const Vec3f& p0, const Vec3f& p1, const Vec3f& p2) {
 #if OOC_BOX_LANES
   const __m128 a = box_lanes::load_point(p0), b = box_lanes::load_point(p1), c = box_lanes::load_point(p2);
@@ -154,13 +151,16 @@ struct SetupGeometry {
     __m128 a, b, c;
     if constexpr (Form == SetupForm::corners) {
       const Vec3f* p = corners + 3 * i;
-      a = box_lanes::load_point(p[0]), b = box_lanes::load_point(p[1]), c = box_lanes::load_point(p[2]);
+      a = box_lanes::load_point(p[0]);
+      b = box_lanes::load_point(p[1]);
+      c = box_lanes::load_point(p[2]);
     } else {
       using Index = std::conditional_t<Form == SetupForm::indices32, std::uint32_t, std::uint64_t>;
       const Index* t = static_cast<const Index*>(indices) + 3 * i;
-      const std::uint64_t ia = t[0], ib = t[1], ic = t[2];
-      auto point = [&](std::uint64_t v) { return reinterpret_cast<const Vec3f*>(positions + 3 * (v - vertex_base)); };
-      a = box_lanes::load_point(*point(ia)), b = box_lanes::load_point(*point(ib)), c = box_lanes::load_point(*point(ic));
+      const std::uint64_t ia = t[0], ib = t[1], ic = t[2];  // the indices first, so the loads overlap
+      a = box_lanes::load_point(vertex(ia));
+      b = box_lanes::load_point(vertex(ib));
+      c = box_lanes::load_point(vertex(ic));
     }
     lo = box_lanes::corner_lo(a, b, c);
     hi = box_lanes::corner_hi(a, b, c);
@@ -215,8 +215,9 @@ struct SceneBoundsKernel {
       const std::uint64_t first = block.index() * std::uint64_t(block_items) + std::uint64_t(t) * items;
       const std::uint64_t end = first + items < n ? first + items : n;
 #if OOC_BOX_LANES
-      // The same keys, four slots a register: box lo, -hi, centroid, -centroid (x y z).
-      // Minima of the keys as signed integers (SSE2 has no unsigned minimum): key ^ 2^31.
+      // The same keys, four slots a register: box lo, -hi, centroid, -centroid (x y z);
+      // minima of the keys as signed integers (SSE2 has no unsigned minimum): key ^ 2^31.
+      // 4M triangles: the pass 84 -> 29 ms (with the lanes' corner boxes).
       const __m128i high = _mm_set1_epi32(std::int32_t(0x80000000u)), low = _mm_set1_epi32(0x7FFFFFFF);
       auto signed_key = [&](__m128 v) {  // float_order_key(v) ^ 2^31, lane by lane
         const __m128i u = _mm_castps_si128(v);
