@@ -174,16 +174,20 @@ inline BvhTree hlbvh_canonical_tree(const Hlbvh& h) {
   }
   if (total > bvh_no_node) throw fail("too many nodes for 32-bit links");
   std::vector<BvhNode> nodes(total);
-  // A node from a treelet's link: inner links become node indices, leaves ranges.
-  auto fill = [&](BvhNode& node, std::size_t k, NodeLink link, const std::string& where) {
+  // A node from a treelet's link: inner links become node indices, leaves ranges. `node`
+  // is treelet k's node j (j = 0: its root); the message is made only on a failure.
+  auto fill = [&](BvhNode& node, std::size_t k, std::uint32_t j, NodeLink link) {
     const TreeletSegment& s = h.treelets[k];
+    auto where = [&] {
+      return "treelet " + std::to_string(k) + (j == 0 ? std::string(" root") : " node " + std::to_string(j));
+    };
     if (link.is_inner()) {
-      if (link.index == 0 || std::uint64_t(link.index) + 1 >= s.node_count) throw fail(where + " links out of range");
+      if (link.index == 0 || std::uint64_t(link.index) + 1 >= s.node_count) throw fail(where() + " links out of range");
       node.left = std::uint32_t(treelet_base[k] + link.index - 1);
       node.right = node.left + 1;
     } else {
       if (link.is_treelet() || std::uint64_t(link.index) + link.count > s.triangle_count)
-        throw fail(where + " covers triangles out of range");
+        throw fail(where() + " covers triangles out of range");
       node.first = s.first_primitive + link.index;
       node.count = link.count;
     }
@@ -206,7 +210,7 @@ inline BvhTree hlbvh_canonical_tree(const Hlbvh& h) {
       if (std::memcmp(&root.boxes[0], &node.box, sizeof(Aabb)) != 0)
         throw fail("top leaf " + std::to_string(i) + " and the root of treelet " + std::to_string(link.index) +
                    " have different boxes");
-      fill(node, link.index, h.treelet(link.index).links[0], "treelet " + std::to_string(link.index) + " root");
+      fill(node, link.index, 0, root.links[0]);
     } else {
       throw fail("top node " + std::to_string(i) + " is a triangle leaf");
     }
@@ -217,7 +221,7 @@ inline BvhTree hlbvh_canonical_tree(const Hlbvh& h) {
     for (std::uint32_t j = 1; j < v.node_count; ++j) {
       BvhNode& node = nodes[treelet_base[k] + j - 1];
       node.box = v.boxes[j];
-      fill(node, k, v.links[j], "treelet " + std::to_string(k) + " node " + std::to_string(j));
+      fill(node, k, j, v.links[j]);
     }
   }
   return canonicalize_tree(nodes, 0, h.primitive_count, h.leaf_size, true);
