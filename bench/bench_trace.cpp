@@ -8,20 +8,25 @@
 //             the SAH top and leaves of up to 2 triangles (build_hlbvh; 1 and 0 take the
 //             paper's radix tree, leaf size 1)
 //     tracer  0 = Embree rtcIntersect1 (RTC_BUILD_QUALITY_HIGH, OpenMP over rays)
-//             1 = ooc host in-core (HlbvhInCore, OpenMP over rays: the traversal alone)
-//             2 = ooc out-of-core tracer on the CPU SIMT device, budget = every treelet (in-core)
+//             1 = ooc host in-core (HlbvhInCore over the 4-wide treelets, OpenMP over rays:
+//                 the traversal alone)
+//             2 = ooc out-of-core tracer (4-wide treelets) on the CPU SIMT device, budget =
+//                 every treelet (in-core)
 //             3 = the same at segment budget = 1/4 of the total treelet bytes
 //             4 = the same at 1/16
 //             5, 6 = 1/4 and 1/16 serving the most requested treelets first (ServeOrder)
 //             7, 8 = 1/4 and 1/16 with rays suspending at their first missing treelet
 //                    (deferred_treelets = 0, §6 as the paper gives it; 2-6 pass over up to 8)
+//             9 = 1 on the build's binary treelets (HlbvhInCore<Hlbvh>: the A/B of the wide walk)
+//            10 = 2 on the binary treelets (HlbvhTracer<Device, Hlbvh>)
 //     rays    0 = primary (pinhole camera, 512 x 384, pixel centres)
 //             1 = diffuse bounce (from the primary hits, cosine-distributed about the normal)
 //
 // Counters: rays/s (the Mrays/s figure), x_embree (this rate over Embree's on the same rays,
 // Embree timed again right before each run), rounds, segment uploads and bytes up per frame (one frame =
 // one call over all rays; treelets stay resident from frame to frame, as in a render),
-// resident device bytes. Hierarchies (built once per process): scenes 0 and 1 the
+// resident device bytes, and for 1, 2, 9 and 10 `same_hits` (1: the hits are the bits of
+// the binary host walk's). Hierarchies (built once per process): scenes 0 and 1 the
 // reference tree (leaf size 1) in the HLBVH layout at the paper's large-root threshold
 // (16384), which is what the out-of-core build emits; scene 2 the out-of-core build's
 // SAH options (issue 8).
@@ -31,6 +36,8 @@
 
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
+#include <cstring>
 #include <map>
 #include <memory>
 #include <string>
@@ -44,6 +51,7 @@
 #include <ooc/trace/hlbvh_tracer.hpp>
 #include <ooc/trace/random.hpp>
 #include <ooc/trace/traverse.hpp>
+#include <ooc/trace/wide_bvh.hpp>
 
 #include "bounce_rays.hpp"
 #include "embree_tracer.hpp"
@@ -59,6 +67,7 @@ struct BenchScene {
   ooc::Scene scene;
   ooc::Camera camera;
   ooc::Hlbvh hlbvh;
+  ooc::WideHlbvh wide;  // hlbvh's treelets 4-wide (what the tracers walk by default)
   std::unique_ptr<ooc_test::EmbreeTracer> embree;
   std::vector<ooc::Ray> rays[2];  // primary, bounce
 };
@@ -110,6 +119,9 @@ const BenchScene& scene_of(std::int64_t which) {
     const std::vector<std::uint32_t> ids(in.triangles.begin(), in.triangles.end());
     s.hlbvh = ooc::layout_hlbvh(tree, s.scene.view(), ids.data(), large_root_threshold);
   }
+  ooc::WidenConfig widen;
+  if (const char* leaf = std::getenv("OOC_WIDE_LEAF")) widen.leaf_triangles = std::uint32_t(std::atoi(leaf));
+  s.wide = ooc::widen_hlbvh(s.hlbvh, widen);
   s.embree = std::make_unique<ooc_test::EmbreeTracer>(s.scene, threads);
   // Primary rays through the pixel centres; bounce rays from their hits.
   const ooc::CameraFrame frame = ooc::make_camera_frame(s.camera, float(width) / float(height));
@@ -124,12 +136,69 @@ const BenchScene& scene_of(std::int64_t which) {
   return s;
 }
 
+// The host in-core walk over every ray of a frame, OpenMP over rays.
+template <class InCore>
+void in_core_loop(benchmark::State& state, const InCore& in_core, const std::vector<ooc::Ray>& rays,
+                  std::vector<ooc::Hit>& hits, double& start) {
+  const std::int64_t n = std::int64_t(rays.size());
+  start = omp_get_wtime();
+  for (auto _ : state) {
+#pragma omp parallel for schedule(dynamic, 1024) num_threads(threads)
+    for (std::int64_t i = 0; i < n; ++i) hits[std::size_t(i)] = in_core.trace(rays[std::size_t(i)]);
+    benchmark::DoNotOptimize(hits.data());
+  }
+}
+
+// The out-of-core tracer on the CPU SIMT device over `h` (the wide or the binary treelets)
+// at the tracer's budget, one call a frame.
+template <class Hierarchy>
+void device_loop(benchmark::State& state, const Hierarchy& h, std::int64_t tracer,
+                 const std::vector<ooc::Ray>& rays, std::vector<ooc::Hit>& hits, double& start) {
+  using Tracer = ooc::HlbvhTracer<ooc::CpuSimtDevice, Hierarchy>;
+  const bool in_core = tracer == 2 || tracer == 10;
+  ooc::CpuSimtOptions options;
+  options.threads = threads;
+  ooc::CpuSimtDevice device(options);
+  const std::uint64_t total = 4 * h.segments.size();
+  ooc::TracerConfig config;
+  // A budget below the largest segment is raised to it (the bunny's 7 treelets at 1/16).
+  const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice, Hierarchy>::min_budget_bytes(h);
+  const std::uint64_t asked = (tracer == 3 || tracer == 5 || tracer == 7) ? total / 4 : total / 16;
+  config.serve_order = tracer == 5 || tracer == 6 ? ooc::ServeOrder::most_requested : ooc::ServeOrder::ascending_id;
+  if (tracer == 7 || tracer == 8) config.deferred_treelets = 0;
+  config.segment_budget_bytes = in_core ? 0 : (asked < least ? least : asked);
+  state.counters["budget_fraction"] = in_core ? 1.0 : double(config.segment_budget_bytes) / double(total);
+  const std::uint64_t pool_bytes = in_core ? Tracer::everything_bytes(h) : config.segment_budget_bytes;
+  // Room for the pool, the top nodes and table, and one batch of every ray of a frame.
+  ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, pool_bytes + h.structure_bytes() / 8 + (std::uint64_t(96) << 20));
+  Tracer ooc_tracer(arena, h, config);
+  ooc::TraceStats stats;
+  ooc_tracer.trace(rays.data(), hits.data(), rays.size(), &stats);  // warm: the first frame's residency
+  double rounds = 0, uploads = 0, bytes_up = 0;
+  std::uint64_t frames = 0;
+  start = omp_get_wtime();
+  for (auto _ : state) {
+    ooc_tracer.trace(rays.data(), hits.data(), rays.size(), &stats);
+    rounds += double(stats.rounds);
+    uploads += double(stats.segment_uploads);
+    bytes_up += double(stats.bytes_up);
+    ++frames;
+  }
+  state.counters["rounds"] = rounds / double(frames);
+  state.counters["segment_uploads"] = uploads / double(frames);
+  state.counters["bytes_up_per_frame"] =
+      benchmark::Counter(bytes_up / double(frames), benchmark::Counter::kDefaults, benchmark::Counter::kIs1024);
+  state.counters["resident_bytes"] =
+      benchmark::Counter(double(stats.resident_bytes), benchmark::Counter::kDefaults, benchmark::Counter::kIs1024);
+  state.counters["most_resident_treelets"] = double(stats.most_resident);
+  state.counters["treelet_bytes"] = benchmark::Counter(double(total), benchmark::Counter::kDefaults, benchmark::Counter::kIs1024);
+}
+
 void BM_trace(benchmark::State& state) {
   const BenchScene& s = scene_of(state.range(0));
   const std::int64_t tracer = state.range(1);
   const std::vector<ooc::Ray>& rays = s.rays[state.range(2)];
   std::vector<ooc::Hit> hits(rays.size());
-  const std::int64_t n = std::int64_t(rays.size());
   state.SetLabel(s.name + (state.range(2) == 0 ? " primary" : " bounce") +
                  (tracer == 0   ? " embree"
                   : tracer == 1 ? " ooc-host-in-core"
@@ -139,12 +208,12 @@ void BM_trace(benchmark::State& state) {
                   : tracer == 5 ? " ooc-budget-1/4-most-requested"
                   : tracer == 6 ? " ooc-budget-1/16-most-requested"
                   : tracer == 7 ? " ooc-budget-1/4-suspend-at-first"
-                                : " ooc-budget-1/16-suspend-at-first"));
+                  : tracer == 8 ? " ooc-budget-1/16-suspend-at-first"
+                  : tracer == 9 ? " ooc-host-in-core-binary"
+                                : " ooc-device-in-core-binary"));
   // Embree's rate on the same rays, timed again just before this run: on a shared
   // machine the load drifts, and a ratio is only worth something from one period.
   const double embree = tracer == 0 ? 0.0 : embree_rate(s, rays);
-  double rounds = 0, uploads = 0, bytes_up = 0, resident = 0;
-  std::uint64_t frames = 0;
   double start = omp_get_wtime();  // reset just before each timed loop
   if (tracer == 0) {
     start = omp_get_wtime();
@@ -153,51 +222,23 @@ void BM_trace(benchmark::State& state) {
       benchmark::DoNotOptimize(hits.data());
     }
   } else if (tracer == 1) {
-    const ooc::HlbvhInCore in_core(s.hlbvh);
-    start = omp_get_wtime();
-    for (auto _ : state) {
-#pragma omp parallel for schedule(dynamic, 1024) num_threads(threads)
-      for (std::int64_t i = 0; i < n; ++i) hits[std::size_t(i)] = in_core.trace(rays[std::size_t(i)]);
-      benchmark::DoNotOptimize(hits.data());
-    }
+    in_core_loop(state, ooc::HlbvhInCore(s.wide), rays, hits, start);
+  } else if (tracer == 9) {
+    in_core_loop(state, ooc::HlbvhInCore(s.hlbvh), rays, hits, start);
+  } else if (tracer == 10) {
+    device_loop<ooc::Hlbvh>(state, s.hlbvh, tracer, rays, hits, start);
   } else {
-    ooc::CpuSimtOptions options;
-    options.threads = threads;
-    ooc::CpuSimtDevice device(options);
-    const std::uint64_t total = 4 * s.hlbvh.segments.size();
-    ooc::TracerConfig config;
-    // A budget below the largest segment is raised to it (the bunny's 7 treelets at 1/16).
-    const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(s.hlbvh);
-    const std::uint64_t asked = (tracer == 3 || tracer == 5 || tracer == 7) ? total / 4 : total / 16;
-    config.serve_order = tracer == 5 || tracer == 6 ? ooc::ServeOrder::most_requested : ooc::ServeOrder::ascending_id;
-    if (tracer >= 7) config.deferred_treelets = 0;
-    config.segment_budget_bytes = tracer == 2 ? 0 : (asked < least ? least : asked);
-    state.counters["budget_fraction"] =
-        tracer == 2 ? 1.0 : double(config.segment_budget_bytes) / double(total);
-    const std::uint64_t pool_bytes =
-        tracer == 2 ? ooc::HlbvhTracer<ooc::CpuSimtDevice>::everything_bytes(s.hlbvh) : config.segment_budget_bytes;
-    // Room for the pool, the top nodes and table, and one batch of every ray of a frame.
-    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, pool_bytes + s.hlbvh.structure_bytes() / 8 +
-                                                           (std::uint64_t(96) << 20));
-    ooc::HlbvhTracer<ooc::CpuSimtDevice> ooc_tracer(arena, s.hlbvh, config);
-    ooc::TraceStats stats;
-    ooc_tracer.trace(rays.data(), hits.data(), rays.size(), &stats);  // warm: the first frame's residency
-    start = omp_get_wtime();
-    for (auto _ : state) {
-      ooc_tracer.trace(rays.data(), hits.data(), rays.size(), &stats);
-      rounds += double(stats.rounds);
-      uploads += double(stats.segment_uploads);
-      bytes_up += double(stats.bytes_up);
-      ++frames;
+    device_loop<ooc::WideHlbvh>(state, s.wide, tracer, rays, hits, start);
+  }
+  if (tracer == 1 || tracer == 2 || tracer >= 9) {
+    // The wide and binary walks give the same bits (trace/wide_bvh.hpp).
+    const ooc::HlbvhInCore binary(s.hlbvh);
+    bool same = true;
+    for (std::size_t i = 0; i < rays.size() && same; ++i) {
+      const ooc::Hit h = binary.trace(rays[i]);
+      same = std::memcmp(&h, &hits[i], sizeof h) == 0;
     }
-    resident = double(stats.resident_bytes);
-    state.counters["rounds"] = rounds / double(frames);
-    state.counters["segment_uploads"] = uploads / double(frames);
-    state.counters["bytes_up_per_frame"] = benchmark::Counter(bytes_up / double(frames), benchmark::Counter::kDefaults,
-                                                              benchmark::Counter::kIs1024);
-    state.counters["resident_bytes"] =
-        benchmark::Counter(resident, benchmark::Counter::kDefaults, benchmark::Counter::kIs1024);
-    state.counters["most_resident_treelets"] = double(stats.most_resident);
+    state.counters["same_hits"] = same ? 1.0 : 0.0;
   }
   state.counters["rays"] = benchmark::Counter(double(rays.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
   const double own = double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start);
@@ -210,8 +251,8 @@ void BM_trace(benchmark::State& state) {
 }  // namespace
 
 BENCHMARK(BM_trace)
-    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6, 7, 8}, {0, 1}})
-    ->ArgsProduct({{2}, {0, 1, 2, 3, 4}, {0, 1}})
+    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10}, {0, 1}})
+    ->ArgsProduct({{2}, {0, 1, 2, 3, 4, 9}, {0, 1}})
     ->ArgNames({"scene", "tracer", "rays"})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()

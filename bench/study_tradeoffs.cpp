@@ -556,8 +556,10 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
   ooc::DeviceArena<Device> arena(device, arena_bytes);
   // The in-core device tracer: a slot for every treelet, all preloaded; room beside the
   // slots for the top nodes and a batch of the rays (as bench_trace sizes it).
+  // (The tracer walks its own 4-wide copy of h's treelets: their bytes size the pool.)
   auto tracer_arena_bytes = [](const ooc::Hlbvh& h) {
-    return ooc::HlbvhTracer<Device>::everything_bytes(h) + h.structure_bytes() / 8 + (std::uint64_t(96) << 20);
+    return ooc::HlbvhTracer<Device>::everything_bytes(ooc::widen_hlbvh(h)) + h.structure_bytes() / 8 +
+           (std::uint64_t(96) << 20);
   };
   const ooc::Hlbvh base_h = ooc::build_hlbvh(arena, s.scene, settings.front().build);
   ooc::DeviceArena<Device> base_arena(device, tracer_arena_bytes(base_h));

@@ -364,14 +364,16 @@ int main(int argc, char** argv) {
   const ooc::TrafficCounts total = build.traffic();
   const double seconds = build.seconds();
   const ooc::TransferModel model;
-  const double bytes_per_triangle = n > 0 ? double(hlbvh.structure_bytes()) / double(n) : 0.0;
+  const std::uint64_t structure_bytes = hlbvh.structure_bytes(), id_bytes = hlbvh.id_bytes(),
+                      largest_segment_bytes = hlbvh.largest_segment_bytes();
+  const double bytes_per_triangle = n > 0 ? double(structure_bytes) / double(n) : 0.0;
   std::printf("  build: %.3f s, %.2f Mtris/s; %s nodes (%s top, %s large roots), stage 1 at %u bits\n", seconds,
               seconds > 0 ? double(n) / seconds * 1e-6 : 0.0, thousands(tree.nodes.size()).c_str(),
               thousands(build.top_nodes).c_str(), thousands(build.large_roots).c_str(), build.root_bits);
   std::printf("  traffic: %.2fx the scene's bytes to the device; modeled PCIe 3.0 x16 time %.3f s\n",
               scene.bytes() > 0 ? double(total.to_device.bytes) / double(scene.bytes()) : 0.0, model.seconds(total));
   std::printf("  structure: %s, %.1f bytes a triangle (+4 for the triangle ids); SAH cost %.2f; checksum %016llx\n",
-              ooc::format_bytes(hlbvh.structure_bytes()).c_str(), bytes_per_triangle, sah,
+              ooc::format_bytes(structure_bytes).c_str(), bytes_per_triangle, sah,
               (unsigned long long)checksum);
   std::printf("  peak arena %s of %s, peak host %s\n", ooc::format_bytes(build.peak_arena_bytes).c_str(),
               ooc::format_bytes(arena.capacity()).c_str(), ooc::format_bytes(peak_host_bytes()).c_str());
@@ -397,12 +399,21 @@ int main(int argc, char** argv) {
       tracer_config.triangle_test =
           triangle_test_name == "fast" ? ooc::TriangleTest::fast : ooc::TriangleTest::watertight;
       tracer_config.deferred_treelets = deferred_treelets;
-      const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(hlbvh);
+      // The tracer walks the treelets 4-wide (trace/wide_bvh.hpp): the build's binary
+      // segments are widened once and dropped, so the host holds one form while rendering.
+      const auto widen_start = std::chrono::steady_clock::now();
+      const ooc::WideHlbvh wide = ooc::widen_hlbvh(hlbvh);
+      hlbvh = ooc::Hlbvh{};
+      const double widen_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - widen_start).count();
+      std::printf("  traced as 4-wide treelets: %s (%.1f bytes a triangle), widened in %.3f s\n",
+                  ooc::format_bytes(wide.structure_bytes()).c_str(),
+                  n > 0 ? double(wide.structure_bytes()) / double(n) : 0.0, widen_seconds);
+      const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(wide);
       const std::uint64_t free = arena.free_bytes();
       // A pool for every treelet when that leaves a quarter of the arena for the rays; else
       // three quarters of it, and the treelets come and go.
       tracer_config.segment_budget_bytes = everything <= free / 4 * 3 ? everything : free / 4 * 3;
-      ooc::HlbvhTracer<Device> tracer(arena, hlbvh, tracer_config);
+      ooc::HlbvhTracer<Device> tracer(arena, wide, tracer_config);
       ooc::PathTracerConfig path_config;
       path_config.width = width;
       path_config.height = height;
@@ -468,6 +479,8 @@ int main(int argc, char** argv) {
                      {"h2d_bytes_per_frame", double(h2d) / spp},
                      {"modeled_transfer_seconds_per_frame", model.seconds(per_frame)},
                      {"resident_bytes", tracer.resident_bytes()},
+                     {"traced_structure_bytes", wide.structure_bytes()},
+                     {"widen_seconds", widen_seconds},
                      {"segment_budget_bytes", tracer_config.segment_budget_bytes},
                      {"most_resident_treelets", traced.most_resident},
                      {"image_checksum", image_hash},
@@ -533,9 +546,9 @@ int main(int argc, char** argv) {
                         {"sah_cost", sah},
                         {"tree_checksum", checksum},
                         {"bytes_per_triangle", bytes_per_triangle},
-                        {"structure_bytes", hlbvh.structure_bytes()},
-                        {"triangle_id_bytes", hlbvh.id_bytes()},
-                        {"largest_segment_bytes", hlbvh.largest_segment_bytes()},
+                        {"structure_bytes", structure_bytes},
+                        {"triangle_id_bytes", id_bytes},
+                        {"largest_segment_bytes", largest_segment_bytes},
                         {"sort",
                          {{"buckets", build.sort.buckets},
                           {"bucket_pairs", build.sort.bucket_pairs},

@@ -215,9 +215,10 @@ std::vector<Hit> trace_ooc(const ooc::Hlbvh& h, const std::vector<Ray>& rays) {
   Device device = ooc_test::make_device();
   ooc::DeviceArena<Device> arena(device, 64ull << 20);
   ooc::TracerConfig config;
-  const std::uint64_t least = ooc::SegmentTable<Device>::min_budget_bytes(h);
-  config.segment_budget_bytes = std::max<std::uint64_t>(4 * h.segments.size() / 4, least);
-  ooc::HlbvhTracer<Device> tracer(arena, h, config);
+  const ooc::WideHlbvh wide = ooc::widen_hlbvh(h);  // the tracer's default layout
+  const std::uint64_t least = ooc::SegmentTable<Device, ooc::WideHlbvh>::min_budget_bytes(wide);
+  config.segment_budget_bytes = std::max<std::uint64_t>(4 * wide.segments.size() / 4, least);
+  ooc::HlbvhTracer<Device> tracer(arena, wide, config);
   std::vector<Hit> hits(rays.size());
   ooc::TraceStats stats;
   tracer.trace(rays.data(), hits.data(), rays.size(), &stats);

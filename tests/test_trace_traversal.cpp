@@ -127,16 +127,18 @@ void check_against_embree(const ooc::TriangleView& view, const std::vector<Ray>&
   CHECK(hits > 0);
 }
 
-/// Hits through the out-of-core tracer on `device` with a segment pool of `budget` bytes.
-template <class Device>
-std::vector<Hit> trace_on(Device& device, const ooc::Hlbvh& h, const std::vector<Ray>& rays, std::uint64_t budget,
+/// Hits through the out-of-core tracer on `device` with a segment pool of `budget` bytes,
+/// over `h`'s layout: a `WideHlbvh` (the tracer's default) or the build's `Hlbvh`.
+template <class Device, class Hierarchy>
+std::vector<Hit> trace_on(Device& device, const Hierarchy& h, const std::vector<Ray>& rays, std::uint64_t budget,
                           ooc::TraceStats* stats = nullptr, ooc::TriangleTest test = ooc::TriangleTest::watertight,
                           std::uint64_t max_batch = 1u << 20, bool preload = true,
                           ooc::ServeOrder order = ooc::ServeOrder::ascending_id,
                           std::uint32_t deferred = ooc::TracerConfig{}.deferred_treelets) {
   // Room for the pool, the top nodes and table, and all rays at once (a shuffled device
   // poisons the whole arena at allocation: no larger than needed).
-  ooc::DeviceArena<Device> arena(device, ooc::HlbvhTracer<Device>::everything_bytes(h) + 2 * h.structure_bytes() +
+  using Tracer = ooc::HlbvhTracer<Device, Hierarchy>;
+  ooc::DeviceArena<Device> arena(device, Tracer::everything_bytes(h) + 2 * h.structure_bytes() +
                                              1024 * std::uint64_t(rays.size()) + (std::uint64_t(1) << 20));
   ooc::TracerConfig config;
   config.segment_budget_bytes = budget;
@@ -145,13 +147,20 @@ std::vector<Hit> trace_on(Device& device, const ooc::Hlbvh& h, const std::vector
   config.preload_when_fits = preload;
   config.serve_order = order;
   config.deferred_treelets = deferred;
-  ooc::HlbvhTracer<Device> tracer(arena, h, config);
+  Tracer tracer(arena, h, config);
   std::vector<Hit> hits(rays.size());
   tracer.trace(rays.data(), hits.data(), rays.size(), stats);
   return hits;
 }
 
-std::uint64_t total_treelet_bytes(const ooc::Hlbvh& h) { return 4 * h.segments.size(); }
+template <class Hierarchy>
+std::uint64_t total_treelet_bytes(const Hierarchy& h) { return 4 * h.segments.size(); }
+
+/// The least segment budget of `h`'s layout.
+template <class Hierarchy>
+std::uint64_t least_budget(const Hierarchy& h) {
+  return ooc::SegmentTable<ooc::CpuSimtDevice, Hierarchy>::min_budget_bytes(h);
+}
 
 /// Rays that start on a surface (a random point of a random triangle, tmin 0) and
 /// axis-parallel rays (two zero direction components; some in the planes of box faces).
@@ -199,14 +208,15 @@ TEST_CASE("trace: closest hits agree with Embree on the bunny and procedural sce
         ooc::load_scene(spec == "bunny" ? std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj" : spec);
     const ooc::TriangleView view = loaded.scene.view();
     const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 2048);
+    const ooc::WideHlbvh wide = ooc::widen_hlbvh(h);
     const std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 20000, 17);
     auto device = ooc_test::make_device();
     ooc::TraceStats stats;
-    const std::vector<Hit> ours = trace_on(device, h, rays, total_treelet_bytes(h) / 4, &stats);
+    const std::vector<Hit> ours = trace_on(device, wide, rays, total_treelet_bytes(wide) / 4, &stats);
     MESSAGE(spec, ": ", h.treelets.size(), " treelets, at most ", stats.most_resident, " resident, ", stats.rounds, " rounds, ",
             stats.segment_uploads, " segment uploads");
     check_against_embree(view, rays, ours, spec);
-    // The host in-core tracer gives the same bits.
+    // The host in-core tracer on the build's binary treelets gives the same bits.
     const ooc::HlbvhInCore in_core(h);
     bool same = true;
     for (std::size_t i = 0; i < rays.size(); ++i) same = same && ooc_test::same_hit(in_core.trace(rays[i]), ours[i]);
@@ -230,7 +240,8 @@ TEST_CASE("trace: hierarchies with SAH treelets (stage 3b's quality step) agree 
       ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 64ull << 20);
       const ooc::Hlbvh h = ooc::build_hlbvh(arena, loaded.scene, config);
       const std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 5000, 23);
-      const std::vector<Hit> ours = trace_on(device, h, rays, total_treelet_bytes(h) / 4);
+      const ooc::WideHlbvh wide = ooc::widen_hlbvh(h);
+      const std::vector<Hit> ours = trace_on(device, wide, rays, total_treelet_bytes(wide) / 4);
       check_against_embree(view, rays, ours, spec + " (SAH treelets)");
       bool same = true;  // the traversal culls nothing a brute-force search would hit
       for (std::size_t i = 0; i < rays.size(); i += 50)
@@ -249,8 +260,8 @@ TEST_CASE("trace: closest hits agree with Embree on every shared model") {
     const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 1024);
     const std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 20000, 23);
     auto device = ooc_test::make_device();
-    const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(h);
-    const std::vector<Hit> ours = trace_on(device, h, rays, std::max(total_treelet_bytes(h) / 3, 2 * least));
+    const ooc::WideHlbvh wide = ooc::widen_hlbvh(h);
+    const std::vector<Hit> ours = trace_on(device, wide, rays, std::max(total_treelet_bytes(wide) / 3, 2 * least_budget(wide)));
     check_against_embree(view, rays, ours, name);
   }
 }
@@ -262,8 +273,9 @@ TEST_CASE("trace: axis-parallel rays and rays starting on the surface equal a br
   const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 1024);
   const std::vector<Ray> rays = special_rays(view, b.loaded.scene.bounds(), 400, 31);
   auto device = ooc_test::make_device();
+  const ooc::WideHlbvh wide = ooc::widen_hlbvh(h);
   for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
-    const std::vector<Hit> ours = trace_on(device, h, rays, total_treelet_bytes(h) / 5, nullptr, test);
+    const std::vector<Hit> ours = trace_on(device, wide, rays, total_treelet_bytes(wide) / 5, nullptr, test);
     std::uint64_t same = 0, hits = 0;
     for (std::size_t i = 0; i < rays.size(); ++i) {
       const Hit expect = ooc_test::brute_force_hit(h, view, rays[i], test);
@@ -278,14 +290,17 @@ TEST_CASE("trace: axis-parallel rays and rays starting on the surface equal a br
 TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, deferral, thread count and shuffled device") {
   const Bunny b;
   const ooc::TriangleView view = b.view();
-  const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 2048);
+  const ooc::Hlbvh binary = ooc_test::build_hlbvh(view, 2048);
   std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 500, 41);
   const std::vector<Ray> special = special_rays(view, b.loaded.scene.bounds(), 150, 43);
   rays.insert(rays.end(), special.begin(), special.end());
   std::vector<Hit> expect(rays.size());
-  ooc::trace_hlbvh_in_core(h, rays.data(), expect.data(), rays.size());
-  const std::uint64_t slot = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(h);  // the largest segment
-  REQUIRE(h.treelets.size() > 20);
+  ooc::trace_hlbvh_in_core(binary, rays.data(), expect.data(), rays.size());
+  REQUIRE(binary.treelets.size() > 20);
+  // The tracer's wide treelets and the build's binary ones, each against the binary
+  // in-core walk.
+  auto check_layout = [&](const auto& h) {
+  const std::uint64_t slot = least_budget(h);  // the largest segment
   struct Case {
     std::uint64_t budget;
     std::uint64_t batch;
@@ -332,11 +347,14 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
   // at the first (a fixed input: the rounds are deterministic).
   MESSAGE("two largest segments: ", rounds[0], " rounds passing over up to 8 treelets, ", rounds[2], " waiting at the first");
   CHECK(rounds[0] < rounds[2]);
+  };
+  SUBCASE("wide treelets") { check_layout(ooc::widen_hlbvh(binary)); }
+  SUBCASE("binary treelets") { check_layout(binary); }
 }
 
 TEST_CASE("trace: the segment table serves requests in rounds and keeps segments across calls") {
   const Bunny b;
-  const ooc::Hlbvh h = ooc_test::build_hlbvh(b.view(), 1024);
+  const ooc::WideHlbvh h = ooc::widen_hlbvh(ooc_test::build_hlbvh(b.view(), 1024));
   const std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 2000, 3);
   auto device = ooc_test::make_device();
   ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, std::uint64_t(64) << 20);
@@ -359,14 +377,14 @@ TEST_CASE("trace: the segment table serves requests in rounds and keeps segments
 
 TEST_CASE("trace: the pool holds segments at their own sizes, each resident one intact where its entry says") {
   const Bunny b;
-  const ooc::Hlbvh h = ooc_test::build_hlbvh(b.view(), 512);
+  const ooc::WideHlbvh h = ooc::widen_hlbvh(ooc_test::build_hlbvh(b.view(), 512));
   const std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 3000, 5);
   std::vector<Hit> expect(rays.size());
   ooc::trace_hlbvh_in_core(h, rays.data(), expect.data(), rays.size());
-  using Table = ooc::SegmentTable<ooc::CpuSimtDevice>;
+  using Table = ooc::SegmentTable<ooc::CpuSimtDevice, ooc::WideHlbvh>;
   const std::uint64_t largest = Table::min_budget_bytes(h);
   std::uint64_t smallest = largest;
-  for (const ooc::TreeletSegment& s : h.treelets) smallest = std::min(smallest, Table::units(s) * Table::unit_bytes);
+  for (const ooc::WideTreeletSegment& s : h.treelets) smallest = std::min(smallest, Table::units(s) * Table::unit_bytes);
   REQUIRE(4 * smallest < largest);  // unequal sizes, so the pool holds more than budget / largest
   auto device = ooc_test::make_device();
   for (std::uint64_t budget : {largest, 3 * largest + 1000, Table::everything_bytes(h) / 3}) {
@@ -385,13 +403,13 @@ TEST_CASE("trace: the pool holds segments at their own sizes, each resident one 
       // Every resident segment is intact in the pool at its entry's unit (none overwritten
       // by a later one), and the resident bytes fit the pool.
       const Table& table = tracer.segment_table();
-      const ooc::SegmentTableView view = table.view();
+      const ooc::SegmentTableView<ooc::WideTreeletSegment> view = table.view();
       std::uint64_t resident = 0, intact = 0;
       for (std::size_t k = 0; k < h.treelets.size(); ++k) {
         const std::uint32_t e = table.entries()[k];
         if (!ooc::page_entry::in_core(e)) continue;
         ++resident;
-        const ooc::TreeletSegment& s = h.treelets[k];
+        const ooc::WideTreeletSegment& s = h.treelets[k];
         const std::uint32_t* at = view.pool + std::uint64_t(ooc::page_entry::slot(e)) * view.stride_words;
         intact += std::memcmp(at, h.segments.data() + s.offset, s.bytes()) == 0 ? 1 : 0;
       }
@@ -406,7 +424,7 @@ TEST_CASE("trace: the pool holds segments at their own sizes, each resident one 
 TEST_CASE("trace: no ray from inside a closed mesh escapes through its shared edges and vertices") {
   const ooc_test::Mesh m = ooc_test::icosphere(4, 2.0f, {1.0f, 0.5f, -0.25f});
   const ooc::Scene scene = ooc_test::mesh_scene(m);
-  const ooc::Hlbvh h = ooc_test::build_hlbvh(scene.view(), 512);
+  const ooc::WideHlbvh h = ooc::widen_hlbvh(ooc_test::build_hlbvh(scene.view(), 512));
   std::vector<Ray> rays;
   const ooc::Vec3f origins[] = {{1.0f, 0.5f, -0.25f}, {1.3f, 0.1f, 0.2f}, {0.2f, 0.9f, -0.5f}};
   for (const ooc::Vec3f& o : origins) {
@@ -419,7 +437,7 @@ TEST_CASE("trace: no ray from inside a closed mesh escapes through its shared ed
   }
   auto device = ooc_test::make_device();
   ooc::TraceStats stats;
-  const std::vector<Hit> hits = trace_on(device, h, rays, 3 * ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(h), &stats);
+  const std::vector<Hit> hits = trace_on(device, h, rays, 3 * least_budget(h), &stats);
   std::uint64_t misses = 0;
   for (const Hit& hit : hits) misses += hit.hit() ? 0 : 1;
   CHECK(misses == 0);
@@ -428,10 +446,10 @@ TEST_CASE("trace: no ray from inside a closed mesh escapes through its shared ed
 
 TEST_CASE("trace: a budget below the largest segment fails with the minimum; empty input traces to misses") {
   const Bunny b;
-  const ooc::Hlbvh h = ooc_test::build_hlbvh(b.view(), 1024);
+  const ooc::WideHlbvh h = ooc::widen_hlbvh(ooc_test::build_hlbvh(b.view(), 1024));
   auto device = ooc_test::make_device();
   ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, std::uint64_t(64) << 20);
-  const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice>::min_budget_bytes(h);
+  const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice, ooc::WideHlbvh>::min_budget_bytes(h);
   REQUIRE(least >= h.largest_segment_bytes());
   ooc::TracerConfig config;
   config.segment_budget_bytes = least - 1;

@@ -15,3 +15,4 @@
 #include "ooc/trace/ray.hpp"
 #include "ooc/trace/segment_table.hpp"
 #include "ooc/trace/traverse.hpp"
+#include "ooc/trace/wide_bvh.hpp"

@@ -59,36 +59,39 @@ OOC_HD inline std::uint64_t treelet_index_words(std::uint64_t triangles, std::ui
   return (3 * triangles * index_bytes + 3) / 4;
 }
 
-/// Where a treelet lives in `Hlbvh::segments` and what it holds. The segment is
-/// `words()` 32-bit words from `offset`: boxes (6 words a node), links (2 a node), local
+/// Where a treelet lives in a run of segment words and what it holds. The segment is
+/// `words()` 32-bit words from `offset`: its nodes (`NodeWords` words each), local
 /// indices (3 a triangle, 16- or 32-bit, into the segment's vertices), vertices (3 floats
-/// each).
-struct TreeletSegment {
-  std::uint64_t offset = 0;          ///< First word of the segment in `Hlbvh::segments`.
+/// each). The build's layout has 32-byte nodes (`TreeletSegment`: 6 words of box, 2 of
+/// link); a tracer may lay the same geometry out beside nodes of another width
+/// (trace/wide_bvh.hpp).
+template <std::uint32_t NodeWords>
+struct BasicTreeletSegment {
+  static constexpr std::uint32_t node_words = NodeWords;  ///< Words of one node.
+  std::uint64_t offset = 0;          ///< First word of the segment in its run of words.
   std::uint64_t first_primitive = 0;  ///< Sorted position of its first triangle.
-  std::uint32_t node_count = 0;       ///< Treelet nodes (at most 2 triangles - 1).
+  std::uint32_t node_count = 0;       ///< Nodes (for 32-byte nodes at most 2 triangles - 1).
   std::uint32_t triangle_count = 0;   ///< Triangles (the large root's primitive count).
   std::uint32_t vertex_count = 0;     ///< Distinct vertices its triangles use.
   std::uint32_t index_bytes = 4;      ///< 2 or 4: `treelet_index_bytes(vertex_count)`.
 
+  /// Words of the nodes.
+  OOC_HD std::uint64_t node_words_total() const { return std::uint64_t(NodeWords) * node_count; }
   /// Words of the local indices.
   OOC_HD std::uint64_t index_words() const { return treelet_index_words(triangle_count, index_bytes); }
   /// Words of the segment.
-  OOC_HD std::uint64_t words() const {
-    return 8 * std::uint64_t(node_count) + index_words() + 3 * std::uint64_t(vertex_count);
-  }
+  OOC_HD std::uint64_t words() const { return node_words_total() + index_words() + 3 * std::uint64_t(vertex_count); }
   /// Bytes of the segment.
   OOC_HD std::uint64_t bytes() const { return 4 * words(); }
 };
 
-/// A treelet segment's arrays, wherever the segment lies (host storage or a device slot):
-/// a POD passed by value to kernels.
-struct TreeletView {
-  const Aabb* boxes;              ///< node_count boxes, BFS order, the root first.
-  const NodeLink* links;          ///< node_count links (children and leaves local to the treelet).
+/// A treelet of the build's layout in `Hlbvh::segments`: 32-byte nodes (boxes, then links).
+using TreeletSegment = BasicTreeletSegment<8>;
+
+/// A treelet's local geometry, wherever its segment lies: what every node layout shares.
+struct TreeletGeometry {
   const void* indices;            ///< 3 local vertex indices a triangle, `index_bytes` each.
   const Vec3f* vertices;          ///< The treelet's vertices.
-  std::uint32_t node_count;       ///< Nodes.
   std::uint32_t triangle_count;   ///< Triangles.
   std::uint32_t vertex_count;     ///< Vertices.
   std::uint32_t index_bytes;      ///< 2 or 4.
@@ -103,20 +106,33 @@ struct TreeletView {
   OOC_HD Vec3f corner(std::uint32_t t, std::uint32_t c) const { return vertices[index(t, c)]; }
 };
 
+/// The geometry of a segment whose first word is at `base`.
+template <std::uint32_t NodeWords>
+OOC_HD inline TreeletGeometry treelet_geometry(const std::uint32_t* base, const BasicTreeletSegment<NodeWords>& s) {
+  const std::uint32_t* index_words = base + s.node_words_total();
+  return TreeletGeometry{index_words, reinterpret_cast<const Vec3f*>(index_words + s.index_words()), s.triangle_count,
+                         s.vertex_count, s.index_bytes};
+}
+
+/// A treelet segment of 32-byte nodes, wherever it lies (host storage or a device slot):
+/// a POD passed by value to kernels.
+struct TreeletView : TreeletGeometry {
+  const Aabb* boxes;              ///< node_count boxes, BFS order, the root first.
+  const NodeLink* links;          ///< node_count links (children and leaves local to the treelet).
+  std::uint32_t node_count;       ///< Nodes.
+};
+
 /// The views of a segment whose first word is at `base`.
 OOC_HD inline TreeletView treelet_view(const std::uint32_t* base, const TreeletSegment& s) {
   TreeletView v;
+  static_cast<TreeletGeometry&>(v) = treelet_geometry(base, s);
   v.boxes = reinterpret_cast<const Aabb*>(base);
   v.links = reinterpret_cast<const NodeLink*>(base + 6 * std::uint64_t(s.node_count));
-  const std::uint32_t* index_words = base + 8 * std::uint64_t(s.node_count);
-  v.indices = index_words;
-  v.vertices = reinterpret_cast<const Vec3f*>(index_words + s.index_words());
   v.node_count = s.node_count;
-  v.triangle_count = s.triangle_count;
-  v.vertex_count = s.vertex_count;
-  v.index_bytes = s.index_bytes;
   return v;
 }
+/// `treelet_view` under the name every segment layout gives its view (the segment table's).
+OOC_HD inline TreeletView segment_view(const std::uint32_t* base, const TreeletSegment& s) { return treelet_view(base, s); }
 
 /// The words of every treelet segment (on 2 MiB pages, and a `resize` that does not
 /// zero-fill: `HostAllocator`).
@@ -124,6 +140,7 @@ using SegmentWords = HostVector<std::uint32_t>;
 
 /// The built hierarchy on the host.
 struct Hlbvh {
+  using Segment = TreeletSegment;     ///< The treelets' descriptor (the segment table's).
   std::uint64_t primitive_count = 0;  ///< Triangles the tree covers (the sorted positions [0, n)).
   std::uint32_t leaf_size = 1;        ///< Largest leaf the build was allowed to make.
   std::vector<Aabb> top_boxes;        ///< Top-node boxes, BFS order, the root first (empty for no triangles).

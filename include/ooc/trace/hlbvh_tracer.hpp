@@ -26,6 +26,8 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <memory>
+#include <type_traits>
 #include <stdexcept>
 #include <string>
 
@@ -39,6 +41,7 @@
 #include "ooc/trace/ray.hpp"
 #include "ooc/trace/segment_table.hpp"
 #include "ooc/trace/traverse.hpp"
+#include "ooc/trace/wide_bvh.hpp"
 
 namespace ooc {
 
@@ -103,12 +106,13 @@ struct TraceInitKernel {
 };
 
 /// One round: continues every active ray from its top stack until done or suspended.
-template <TriangleTest Test>
+template <TriangleTest Test, class Segment>
 struct TraceRoundKernel {
   static constexpr std::uint32_t block_threads = 64;
+  using View = decltype(segment_view(nullptr, Segment{}));  // the treelets' layout
   const Aabb* top_boxes;
   const NodeLink* top_links;
-  SegmentTableView segments;
+  SegmentTableView<Segment> segments;
   const Ray* rays;
   Hit* best;
   std::uint32_t* stack_size;
@@ -139,13 +143,13 @@ struct TraceRoundKernel {
       const Ray ray = rays[i];
       Hit hit = best[i];
       const RayPrecomputed r = precompute_ray(ray);
-      const SegmentTableView& table = segments;
+      const SegmentTableView<Segment>& table = segments;
       std::uint32_t deferred_nodes[max_deferred_treelets];
       DeferredTreelets deferred{deferred_nodes, deferred_treelets, 0};
       // Done (sp == 0) or suspended on missing treelets (their requests raised).
-      traverse_top<Test>(
+      traverse_top<Test, View>(
           top_boxes, top_links, stack, stack_t, sp, r, ray.tmin, hit, deferred,
-          [&](std::uint32_t k, TreeletView& view, std::uint32_t& first) { return table.find(block, k, view, first); });
+          [&](std::uint32_t k, View& view, std::uint32_t& first) { return table.find(block, k, view, first); });
       OOC_ASSERT(sp <= stack_stride);
       best[i] = hit;
       stack_size[i] = sp;
@@ -156,29 +160,25 @@ struct TraceRoundKernel {
 
 }  // namespace detail
 
-/// The out-of-core tracer over one Hlbvh on one arena (see the file comment). The
-/// hierarchy must outlive the tracer; its resident data stays on the arena until then.
-template <class Device>
+/// The out-of-core tracer over one hierarchy on one arena (see the file comment):
+/// `Hierarchy` a `WideHlbvh` (the default: treelets walked 4-wide, trace/wide_bvh.hpp) or
+/// an `Hlbvh` (the build's binary layout walked as it is). Both give the same hits, bit
+/// for bit. A hierarchy passed in must outlive the tracer; its resident data stays on the
+/// arena until then.
+template <class Device, class Hierarchy = WideHlbvh>
 class HlbvhTracer {
  public:
   /// Uploads the top nodes and the segment descriptors, takes the pool of
   /// `config.segment_budget_bytes`; throws TraceError (a budget below the largest segment: the message
   /// names the least), ArenaOverflow, or std::length_error (a hierarchy too deep).
+  HlbvhTracer(DeviceArena<Device>& arena, const Hierarchy& h, TracerConfig config = {})
+      : HlbvhTracer(arena, nullptr, &h, config) {}
+  /// A wide tracer over the build's layout: widens `h` into a copy it owns (host memory:
+  /// `structure_bytes()` of the copy, held for the tracer's life; a caller that no longer
+  /// needs `h` can widen it with `widen_hlbvh` and drop it instead).
+  template <class H = Hierarchy, std::enable_if_t<std::is_same_v<H, WideHlbvh>, int> = 0>
   HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
-      : arena_(arena), h_(h), depths_(checked_depths(h)), config_(checked_config(config, depths_)),
-        table_(arena, h, config.segment_budget_bytes == 0 ? everything_bytes(h) : config.segment_budget_bytes,
-               config.serve_order) {
-    top_boxes_ = arena_.template allocate<Aabb>(h.top_boxes.size(), "trace.top_boxes");
-    try {
-      top_links_ = arena_.template allocate<NodeLink>(h.top_links.size(), "trace.top_links");
-    } catch (...) {
-      arena_.free(top_boxes_);
-      throw;
-    }
-    arena_.upload(top_boxes_, h.top_boxes.data(), "trace.top_nodes");
-    arena_.upload(top_links_, h.top_links.data(), "trace.top_nodes");
-    if (config_.preload_when_fits) table_.preload_if_all_fit();
-  }
+      : HlbvhTracer(arena, std::make_unique<const WideHlbvh>(widen_hlbvh(h)), nullptr, config) {}
   HlbvhTracer(const HlbvhTracer&) = delete;
   HlbvhTracer& operator=(const HlbvhTracer&) = delete;
   /// Returns the top nodes to the arena (the table returns its own).
@@ -187,10 +187,13 @@ class HlbvhTracer {
     arena_.free(top_boxes_);
   }
 
+  /// The hierarchy traced (the owned wide copy when built from an Hlbvh).
+  const Hierarchy& hierarchy() const { return h_; }
+
   /// The options.
   const TracerConfig& config() const { return config_; }
   /// The segment table (pool, residency).
-  const SegmentTable<Device>& segment_table() const { return table_; }
+  const SegmentTable<Device, Hierarchy>& segment_table() const { return table_; }
   /// Device bytes held for the tracer's life: top nodes, segment descriptors, table, pool.
   std::uint64_t resident_bytes() const {
     return DeviceArena<Device>::template footprint<Aabb>(top_boxes_.size) +
@@ -201,7 +204,7 @@ class HlbvhTracer {
     return sizeof(Ray) + sizeof(Hit) + 4 + 4 * std::uint64_t(top_stack_entries(depths_, config_.deferred_treelets));
   }
   /// Segment budget that holds every treelet (what `segment_budget_bytes = 0` takes).
-  static std::uint64_t everything_bytes(const Hlbvh& h) { return SegmentTable<Device>::everything_bytes(h); }
+  static std::uint64_t everything_bytes(const Hierarchy& h) { return SegmentTable<Device, Hierarchy>::everything_bytes(h); }
 
   /// Closest hits of `rays[0, n)` into `hits[0, n)` (host arrays), in batches; `stats`
   /// (optional) gets this call's figures. Treelets stay resident from call to call.
@@ -253,6 +256,23 @@ class HlbvhTracer {
   }
 
  private:
+  HlbvhTracer(DeviceArena<Device>& arena, std::unique_ptr<const Hierarchy> owned, const Hierarchy* given,
+              TracerConfig config)
+      : arena_(arena), owned_(std::move(owned)), h_(given != nullptr ? *given : *owned_), depths_(checked_depths(h_)),
+        config_(checked_config(config, depths_)),
+        table_(arena, h_, config.segment_budget_bytes == 0 ? everything_bytes(h_) : config.segment_budget_bytes,
+               config.serve_order) {
+    top_boxes_ = arena_.template allocate<Aabb>(h_.top_boxes.size(), "trace.top_boxes");
+    try {
+      top_links_ = arena_.template allocate<NodeLink>(h_.top_links.size(), "trace.top_links");
+    } catch (...) {
+      arena_.free(top_boxes_);
+      throw;
+    }
+    arena_.upload(top_boxes_, h_.top_boxes.data(), "trace.top_nodes");
+    arena_.upload(top_links_, h_.top_links.data(), "trace.top_nodes");
+    if (config_.preload_when_fits) table_.preload_if_all_fit();
+  }
   /// The options with `deferred_treelets` checked and lowered to the stacks' room.
   static TracerConfig checked_config(TracerConfig c, const HlbvhDepths& d) {
     if (c.deferred_treelets > max_deferred_treelets)
@@ -262,7 +282,7 @@ class HlbvhTracer {
     c.deferred_treelets = c.deferred_treelets < room ? c.deferred_treelets : room;
     return c;
   }
-  static HlbvhDepths checked_depths(const Hlbvh& h) {
+  static HlbvhDepths checked_depths(const Hierarchy& h) {
     if (h.primitive_count >= no_hit)
       throw TraceError("ooc: trace: " + std::to_string(h.primitive_count) +
                        " triangles exceed the 32-bit sorted positions of the traversal");
@@ -290,12 +310,12 @@ class HlbvhTracer {
                     DeviceSpan<std::uint32_t> stacks, std::uint32_t stride, std::uint64_t m) {
     Device& device = arena_.device();
     if (config_.triangle_test == TriangleTest::watertight) {
-      using K = detail::TraceRoundKernel<TriangleTest::watertight>;
+      using K = detail::TraceRoundKernel<TriangleTest::watertight, typename Hierarchy::Segment>;
       device.launch("trace.round", blocks_for(m, K::block_threads),
                     K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
                       stride, config_.deferred_treelets, m});
     } else {
-      using K = detail::TraceRoundKernel<TriangleTest::fast>;
+      using K = detail::TraceRoundKernel<TriangleTest::fast, typename Hierarchy::Segment>;
       device.launch("trace.round", blocks_for(m, K::block_threads),
                     K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
                       stride, config_.deferred_treelets, m});
@@ -303,10 +323,11 @@ class HlbvhTracer {
   }
 
   DeviceArena<Device>& arena_;
-  const Hlbvh& h_;
+  std::unique_ptr<const Hierarchy> owned_;  ///< The wide copy, when built from an Hlbvh.
+  const Hierarchy& h_;
   HlbvhDepths depths_;
   TracerConfig config_;
-  SegmentTable<Device> table_;
+  SegmentTable<Device, Hierarchy> table_;
   DeviceSpan<Aabb> top_boxes_{};
   DeviceSpan<NodeLink> top_links_{};
 };

@@ -62,27 +62,30 @@ class TraceError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-/// The device view of a segment table, passed by value to the traversal kernel.
+/// The device view of a segment table, passed by value to the traversal kernel; `Segment`
+/// is the treelets' descriptor (`TreeletSegment` for the build's layout,
+/// `WideTreeletSegment` for the tracer's wide one, trace/wide_bvh.hpp).
+template <class Segment>
 struct SegmentTableView {
   std::uint32_t* entries;           ///< One entry a treelet (page_entry bits).
   std::uint32_t* waiting;           ///< Rays waiting on each treelet this round (null: not counted).
-  const TreeletSegment* segments;   ///< One descriptor a treelet.
+  const Segment* segments;          ///< One descriptor a treelet.
   const std::uint32_t* pool;        ///< The pool, in units of `stride_words` words.
   std::uint64_t stride_words;       ///< Words of one unit (an entry's slot field counts units).
 
-  /// Fills treelet `k`'s view and first sorted position and returns true when it is
-  /// in-core; else raises its request (once: the bit is tested first) and returns false.
-  template <class Block>
-  OOC_HD OOC_FORCE_INLINE bool find(const Block& block, std::uint32_t k, TreeletView& view,
-                                    std::uint32_t& first) const {
+  /// Fills treelet `k`'s view (`segment_view` of its slot) and first sorted position and
+  /// returns true when it is in-core; else raises its request (once: the bit is tested
+  /// first) and returns false.
+  template <class Block, class View>
+  OOC_HD OOC_FORCE_INLINE bool find(const Block& block, std::uint32_t k, View& view, std::uint32_t& first) const {
     const std::uint32_t e = block.atomic_load(entries + k);
     if (!page_entry::in_core(e)) {
       if (!page_entry::requested(e)) block.atomic_or(entries + k, page_entry::requested_bit);
       if (waiting != nullptr) block.atomic_add(waiting + k, 1u);
       return false;
     }
-    const TreeletSegment s = segments[k];
-    view = treelet_view(pool + std::uint64_t(page_entry::slot(e)) * stride_words, s);
+    const Segment s = segments[k];
+    view = segment_view(pool + std::uint64_t(page_entry::slot(e)) * stride_words, s);
     first = std::uint32_t(s.first_primitive);
     return true;
   }
@@ -95,22 +98,25 @@ struct SegmentServe {
   std::uint64_t bytes = 0;     ///< Segment bytes uploaded.
 };
 
-/// The segment table of one Hlbvh on one arena: descriptors, table and segment pool.
-template <class Device>
+/// The segment table of one hierarchy on one arena: descriptors, table and segment pool.
+/// `Hierarchy` is an `Hlbvh` or a `WideHlbvh` (its `Segment` descriptors, `treelets`,
+/// `segments` words).
+template <class Device, class Hierarchy = Hlbvh>
 class SegmentTable {
  public:
+  using Segment = typename Hierarchy::Segment;  ///< A treelet's descriptor.
   /// Bytes of a pool unit: the arena's alignment, so every segment starts aligned.
   static constexpr std::uint64_t unit_bytes = DeviceArena<Device>::alignment;
   /// Pool units segment `s` takes.
-  static std::uint64_t units(const TreeletSegment& s) { return (s.bytes() + unit_bytes - 1) / unit_bytes; }
+  static std::uint64_t units(const Segment& s) { return (s.bytes() + unit_bytes - 1) / unit_bytes; }
   /// The least budget for `h`: its largest segment, in whole units (0 when it has no treelet).
-  static std::uint64_t min_budget_bytes(const Hlbvh& h) {
+  static std::uint64_t min_budget_bytes(const Hierarchy& h) {
     return (h.largest_segment_bytes() + unit_bytes - 1) / unit_bytes * unit_bytes;
   }
   /// The budget that holds every treelet of `h` at once.
-  static std::uint64_t everything_bytes(const Hlbvh& h) {
+  static std::uint64_t everything_bytes(const Hierarchy& h) {
     std::uint64_t total = 0;
-    for (const TreeletSegment& s : h.treelets) total += units(s);
+    for (const Segment& s : h.treelets) total += units(s);
     return total * unit_bytes;
   }
 
@@ -118,7 +124,7 @@ class SegmentTable {
   /// treelet), all taken from `arena` (descriptors uploaded now); throws TraceError naming
   /// the least budget when it holds no segment, and ArenaOverflow when the arena cannot
   /// hold the table.
-  SegmentTable(DeviceArena<Device>& arena, const Hlbvh& h, std::uint64_t budget_bytes,
+  SegmentTable(DeviceArena<Device>& arena, const Hierarchy& h, std::uint64_t budget_bytes,
                ServeOrder order = ServeOrder::ascending_id)
       : arena_(arena), h_(h), order_(order),
         pool_units_(std::min(budget_bytes, everything_bytes(h)) / unit_bytes),
@@ -130,7 +136,7 @@ class SegmentTable {
     if (pool_units_ > page_entry::max_slots)
       throw TraceError("ooc: trace: a segment pool larger than a table entry addresses");
     // Descriptors and pool stay for the table's life; a failure returns what was taken.
-    DeviceSpan<TreeletSegment> segments = arena_.template allocate<TreeletSegment>(h.treelets.size(), "trace.segments");
+    DeviceSpan<Segment> segments = arena_.template allocate<Segment>(h.treelets.size(), "trace.segments");
     try {
       pool_ = arena_.template allocate<std::uint32_t>(pool_units_ * stride_words, "trace.segment_pool");
     } catch (...) {
@@ -166,7 +172,7 @@ class SegmentTable {
   std::uint64_t resident_count() const { return resident_.size(); }
   /// Device bytes the table holds: descriptors, entries and pool (each rounded as the arena does).
   std::uint64_t device_bytes() const {
-    return DeviceArena<Device>::template footprint<TreeletSegment>(segments_.size) +
+    return DeviceArena<Device>::template footprint<Segment>(segments_.size) +
            (waiting_.data != nullptr ? DeviceArena<Device>::template footprint<std::uint32_t>(waiting_.size) : 0) +
            DeviceArena<Device>::template footprint<std::uint32_t>(table_.pages()) +
            DeviceArena<Device>::template footprint<std::uint32_t>(pool_.size);
@@ -181,8 +187,8 @@ class SegmentTable {
   const std::vector<std::uint32_t>& entries() const { return table_.entries(); }
 
   /// The view for kernels.
-  SegmentTableView view() const {
-    return SegmentTableView{table_.device_entries().data, waiting_.data, segments_.data, pool_.data, stride_words};
+  SegmentTableView<Segment> view() const {
+    return SegmentTableView<Segment>{table_.device_entries().data, waiting_.data, segments_.data, pool_.data, stride_words};
   }
 
   /// When the pool holds every treelet, uploads those not resident yet (ascending id) and
@@ -246,7 +252,7 @@ class SegmentTable {
   /// the end), evicting the segments it overlaps; returns its bytes, or 0 (and changes
   /// nothing) when one of those was placed this round.
   std::uint64_t place(std::uint64_t k) {
-    const TreeletSegment& s = h_.treelets[k];
+    const Segment& s = h_.treelets[k];
     const std::uint64_t need = units(s);
     OOC_ASSERT(need > 0);  // a segment holds at least its root node
     const std::uint64_t at = hand_ + need > pool_units_ ? 0 : hand_;
@@ -276,12 +282,12 @@ class SegmentTable {
   }
 
   DeviceArena<Device>& arena_;
-  const Hlbvh& h_;
+  const Hierarchy& h_;
   static constexpr std::uint64_t stride_words = unit_bytes / 4;  ///< Words of a pool unit.
   ServeOrder order_;
   std::uint64_t pool_units_;
   PageTable<Device> table_;
-  DeviceSpan<TreeletSegment> segments_{};
+  DeviceSpan<Segment> segments_{};
   DeviceSpan<std::uint32_t> pool_{};
   DeviceSpan<std::uint32_t> waiting_{};
   std::vector<std::uint32_t> waiting_host_;

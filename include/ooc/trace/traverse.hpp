@@ -41,29 +41,41 @@ inline constexpr std::uint32_t max_traversal_stack = 128;
 /// Entry distance of a stack entry whose box has not been tested yet (tested when popped).
 inline constexpr float untested_entry = -__builtin_huge_valf();
 
-/// Depths of a hierarchy's two trees, in edges from their roots.
+/// Depth of a hierarchy's top tree and the stack its treelet walks need.
 struct HlbvhDepths {
-  std::uint32_t top = 0;      ///< Deepest top node (0: the root alone).
-  std::uint32_t treelet = 0;  ///< Deepest node of any treelet, from the treelet's root.
+  std::uint32_t top = 0;            ///< Deepest top node, in edges from the root (0: the root alone).
+  std::uint32_t treelet_stack = 0;  ///< Most stack entries a treelet walk may need (`treelet_stack_entries`).
+  std::uint32_t treelet_stack_capacity = max_traversal_stack;  ///< What the walk of the treelets' layout has.
 };
 
-/// The depths of `h`'s top tree and treelets (a BFS over each, links as the layout gives).
-inline HlbvhDepths hlbvh_depths(const Hlbvh& h) {
+/// Deepest node of a BFS-ordered binary tree (`count` links, children adjacent), in edges.
+inline std::uint32_t binary_tree_depth(const NodeLink* links, std::uint64_t count) {
+  std::vector<std::uint32_t> depth(count, 0);
+  std::uint32_t deepest = 0;
+  for (std::uint64_t i = 0; i < count; ++i) {  // BFS order: parents before children
+    deepest = depth[i] > deepest ? depth[i] : deepest;
+    if (links[i].is_inner() && std::uint64_t(links[i].index) + 1 < count)
+      depth[links[i].index] = depth[links[i].index + 1] = depth[i] + 1;
+  }
+  return deepest;
+}
+
+/// Stack entries the binary walk of `v` may need: one a level below its root.
+inline std::uint32_t treelet_stack_entries(const TreeletView& v) { return binary_tree_depth(v.links, v.node_count); }
+/// The binary walk's stack capacity.
+inline constexpr std::uint32_t treelet_stack_capacity(const TreeletView&) { return max_traversal_stack; }
+
+/// The depths of `h`'s top tree and the stack its treelets' walks need (`Hlbvh` or any
+/// hierarchy of the same top nodes whose `treelet(k)` has `treelet_stack_entries`).
+template <class Hierarchy>
+HlbvhDepths hlbvh_depths(const Hierarchy& h) {
   HlbvhDepths d;
-  auto walk = [](const NodeLink* links, std::uint64_t count) {
-    std::vector<std::uint32_t> depth(count, 0);
-    std::uint32_t deepest = 0;
-    for (std::uint64_t i = 0; i < count; ++i) {  // BFS order: parents before children
-      deepest = depth[i] > deepest ? depth[i] : deepest;
-      if (links[i].is_inner() && std::uint64_t(links[i].index) + 1 < count)
-        depth[links[i].index] = depth[links[i].index + 1] = depth[i] + 1;
-    }
-    return deepest;
-  };
-  d.top = walk(h.top_links.data(), h.top_links.size());
+  d.top = binary_tree_depth(h.top_links.data(), h.top_links.size());
   for (std::size_t k = 0; k < h.treelets.size(); ++k) {
-    const std::uint32_t t = walk(h.treelet(k).links, h.treelets[k].node_count);
-    d.treelet = t > d.treelet ? t : d.treelet;
+    const auto view = h.treelet(k);
+    const std::uint32_t t = treelet_stack_entries(view);
+    d.treelet_stack = t > d.treelet_stack ? t : d.treelet_stack;
+    d.treelet_stack_capacity = treelet_stack_capacity(view);
   }
   return d;
 }
@@ -80,11 +92,12 @@ inline std::uint32_t top_stack_entries(const HlbvhDepths& d, std::uint32_t defer
 /// Throws std::length_error when `h` is too deep for the kernels' fixed stacks with
 /// `deferred` passed-over large roots a ray.
 inline void check_stack_depths(const HlbvhDepths& d, std::uint32_t deferred = 0) {
-  if (top_stack_entries(d, deferred) > max_traversal_stack || d.treelet > max_traversal_stack)
+  if (top_stack_entries(d, deferred) > max_traversal_stack || d.treelet_stack > d.treelet_stack_capacity)
     throw std::length_error("ooc: trace: the hierarchy is too deep for the traversal stacks (top depth " +
-                            std::to_string(d.top) + " + 1 + " + std::to_string(deferred) +
-                            " deferred treelets and treelet depth " + std::to_string(d.treelet) + " must each be at most " +
-                            std::to_string(max_traversal_stack) + ")");
+                            std::to_string(d.top) + " + 1 + " + std::to_string(deferred) + " deferred treelets must be at most " +
+                            std::to_string(max_traversal_stack) + ", and the treelets need " +
+                            std::to_string(d.treelet_stack) + " stack entries of " +
+                            std::to_string(d.treelet_stack_capacity) + ")");
 }
 
 /// The large roots a ray passed over this round because their treelets were not at hand
@@ -159,6 +172,27 @@ OOC_HD OOC_FORCE_INLINE bool descend_nearer(const Aabb* boxes, const NodeLink* l
   return false;
 }
 
+/// Tests the `count` triangles of leaf from local triangle `begin` of `g` (whose first
+/// triangle is sorted position `first`) and keeps the closest in `best`.
+template <TriangleTest Test>
+OOC_HD OOC_FORCE_INLINE void intersect_leaf(const TreeletGeometry& g, std::uint32_t first, std::uint32_t begin,
+                                            std::uint32_t count, const RayPrecomputed& r, float tmin, Hit& best) {
+  for (std::uint32_t i = begin, end = begin + count; i < end; ++i) {
+    const Vec3f a = g.corner(i, 0), b = g.corner(i, 1), c = g.corner(i, 2);
+    TriangleHit h;
+    const bool hit = Test == TriangleTest::watertight
+                         ? intersect_triangle_watertight(r.tri, a, b, c, tmin, best.t, h)
+                         : intersect_triangle_fast(r.box.origin, r.direction, a, b, c, tmin, best.t, h);
+    if (hit && closer_hit(h.t, first + i, best)) {
+      best.t = h.t;
+      best.u = h.u;
+      best.v = h.v;
+      best.triangle = first + i;
+      best.normal = triangle_normal(a, b, c);
+    }
+  }
+}
+
 /// Walks treelet `v` (whose first triangle is sorted position `first`) from its root for
 /// the closest hit; `best.triangle` holds a sorted position while tracing. The root's box
 /// is not tested: the top leaf that led here has the same box.
@@ -174,20 +208,7 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_
     if (link.is_inner()) {
       if (descend_nearer(v.boxes, v.links, link.index, r, tmin, best, stack, stack_t, sp, node, link)) continue;
     } else {
-      for (std::uint32_t i = link.index, end = link.index + link.count; i < end; ++i) {
-        const Vec3f a = v.corner(i, 0), b = v.corner(i, 1), c = v.corner(i, 2);
-        TriangleHit h;
-        const bool hit = Test == TriangleTest::watertight
-                             ? intersect_triangle_watertight(r.tri, a, b, c, tmin, best.t, h)
-                             : intersect_triangle_fast(r.box.origin, r.direction, a, b, c, tmin, best.t, h);
-        if (hit && closer_hit(h.t, first + i, best)) {
-          best.t = h.t;
-          best.u = h.u;
-          best.v = h.v;
-          best.triangle = first + i;
-          best.normal = triangle_normal(a, b, c);
-        }
-      }
+      intersect_leaf<Test>(v, first, link.index, link.count, r, tmin, best);
     }
     // Pop the next entry still nearer than the best hit.
     for (;;) {
@@ -209,7 +230,7 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_
 /// goes on; it suspends when the list is full or the stack is done with the list not empty.
 /// `resolve(k, view, first)` fills treelet k's view and first sorted position and returns
 /// true when it is at hand (the out-of-core tracer raises its request when not).
-template <TriangleTest Test, class Resolve>
+template <TriangleTest Test, class View = TreeletView, class Resolve>
 OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* links, std::uint32_t* stack,
                                           float* stack_t, std::uint32_t& sp, const RayPrecomputed& r, float tmin,
                                           Hit& best, DeferredTreelets& deferred, Resolve&& resolve) {
@@ -246,7 +267,7 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
         break;  // neither child: pop
       }
       // A large root: walk its treelet if at hand, else pass over it or suspend on it.
-      TreeletView view;
+      View view;
       std::uint32_t first = 0;
       if (!resolve(link.index, view, first)) {
         if (deferred.count < deferred.capacity) {
@@ -265,12 +286,14 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
   }
 }
 
-/// A plain host tracer over an Hlbvh in host memory (every treelet at hand): the in-core
-/// reference for tests and the in-core rate for benchmarks. Thread-safe (`trace` is const).
+/// A plain host tracer over a hierarchy in host memory (every treelet at hand): an `Hlbvh`
+/// (binary treelets) or a `WideHlbvh` (trace/wide_bvh.hpp). The in-core reference for
+/// tests and the in-core rate for benchmarks. Thread-safe (`trace` is const).
+template <class Hierarchy = Hlbvh>
 class HlbvhInCore {
  public:
   /// Checks the hierarchy's depths against the stacks (throws std::length_error).
-  explicit HlbvhInCore(const Hlbvh& h, TriangleTest test = TriangleTest::watertight) : h_(h), test_(test) {
+  explicit HlbvhInCore(const Hierarchy& h, TriangleTest test = TriangleTest::watertight) : h_(h), test_(test) {
     check_stack_depths(hlbvh_depths(h));
   }
   /// The closest hit of `ray` (`Hit::triangle` a scene triangle id).
@@ -290,10 +313,11 @@ class HlbvhInCore {
     std::uint32_t sp = 1;
     stack[0] = 0;
     stack_t[0] = untested_entry;
-    const Hlbvh& h = h_;
+    const Hierarchy& h = h_;
     DeferredTreelets none;  // every treelet is at hand
-    traverse_top<Test>(h.top_boxes.data(), h.top_links.data(), stack, stack_t, sp, r, ray.tmin, best, none,
-                       [&h](std::uint32_t k, TreeletView& view, std::uint32_t& first) {
+    using View = decltype(h.treelet(0));
+    traverse_top<Test, View>(h.top_boxes.data(), h.top_links.data(), stack, stack_t, sp, r, ray.tmin, best, none,
+                       [&h](std::uint32_t k, View& view, std::uint32_t& first) {
                          view = h.treelet(k);
                          first = std::uint32_t(h.treelets[k].first_primitive);
                          return true;
@@ -302,12 +326,13 @@ class HlbvhInCore {
     return best;
   }
 
-  const Hlbvh& h_;
+  const Hierarchy& h_;
   TriangleTest test_;
 };
 
 /// Closest hits of `rays[0, n)` into `hits` through `h` on the host, serially.
-inline void trace_hlbvh_in_core(const Hlbvh& h, const Ray* rays, Hit* hits, std::uint64_t n,
+template <class Hierarchy>
+void trace_hlbvh_in_core(const Hierarchy& h, const Ray* rays, Hit* hits, std::uint64_t n,
                                 TriangleTest test = TriangleTest::watertight) {
   const HlbvhInCore tracer(h, test);
   for (std::uint64_t i = 0; i < n; ++i) hits[i] = tracer.trace(rays[i]);

@@ -1,0 +1,381 @@
+/// \file
+/// The tracer's 4-wide form of an Hlbvh's treelets: each treelet's binary nodes (bvh/hlbvh.hpp)
+/// collapsed into nodes of up to four children whose boxes lie side by side, one axis
+/// side of all four in one 16-byte row, so one ray tests four boxes in one pass of SIMD
+/// lanes (SSE2 on the host; the same rules lane by lane elsewhere).
+///
+/// Why: the binary walk waits on a node's two boxes and tests them one at a time; on the
+/// 4M-triangle shelves a bounce ray tests ~57 boxes at ~45 cycles each, and Embree's own
+/// Morton tree walked 4-wide traces the same rays 2.3-3.3x faster (docs/BENCHMARKS.md).
+/// The collapse is the usual one for wide BVHs from binary ones: a wide node starts from
+/// a binary node's two children and repeatedly opens the inner child of largest surface
+/// area, until it has four children or only leaves (Wald, Benthin, Boulos, "Getting Rid
+/// of Packets", 2008, and Embree's BVH4 from BVH2 collapse follow the same rule).
+///
+/// What stays: the boxes are the binary tree's own boxes, tested by the same arithmetic
+/// (`intersect_box`'s operations and order lane by lane, so each lane's decision and
+/// entry distance are the scalar test's bits), and the leaves are the binary leaves'
+/// triangle ranges over the same local geometry (copied word for word). The closest hit
+/// is the minimum of (t, sorted position) over the triangles a ray hits (traverse.hpp), so
+/// a wide walk gives the same bits as the binary one: tests check it.
+///
+/// Segments: a wide treelet is one contiguous run of words like a binary one (nodes, then
+/// the local indices and vertices), paged by the same segment table. A wide node is 128
+/// bytes against a binary node's 32, and there are about a quarter as many (the bottom
+/// levels leave nodes of two or three children): on the bunny with leaf size 1, 33,405
+/// wide nodes (4.28 MB) against 138,846 binary ones (4.44 MB).
+#pragma once
+
+#include <cstdint>
+#include <cstring>
+#include <vector>
+
+#include "ooc/bvh/hlbvh.hpp"
+#include "ooc/config.hpp"
+#include "ooc/scene/box_lanes.hpp"
+#include "ooc/trace/intersect.hpp"
+#include "ooc/trace/ray.hpp"
+#include "ooc/trace/traverse.hpp"
+
+namespace ooc {
+
+/// Children of a wide node.
+inline constexpr std::uint32_t wide_lanes = 4;
+
+/// `WideNode::count` of an unused child lane (its box is empty: no ray meets it).
+inline constexpr std::uint32_t wide_empty_lane = 0xFFFFFFFEu;
+
+/// A node of up to four children, 128 bytes: `side[0]` the children's lo corners and
+/// `side[1]` their hi corners, axis by axis, lane by lane; then each child's link as a
+/// binary node's (`NodeLink`: count 0 an inner child whose wide node is `child`, else a
+/// leaf over `count` local triangles from `child`). Unused lanes have an empty box
+/// (lo +inf, hi -inf) and count `wide_empty_lane`.
+struct alignas(16) WideNode {
+  float side[2][3][wide_lanes];         ///< [lo or hi][axis][lane].
+  std::uint32_t child[wide_lanes];      ///< Wide node (inner) or first local triangle (leaf).
+  std::uint32_t count[wide_lanes];      ///< 0 (inner), triangles (leaf), or `wide_empty_lane`.
+};
+static_assert(sizeof(WideNode) == 128, "a wide node is two 64-byte lines");
+
+/// A wide treelet's descriptor: 32 words a node.
+using WideTreeletSegment = BasicTreeletSegment<sizeof(WideNode) / 4>;
+
+/// A wide treelet segment, wherever it lies: a POD passed by value to kernels.
+struct WideTreeletView : TreeletGeometry {
+  const WideNode* nodes;     ///< node_count nodes, BFS order, the root's children first.
+  std::uint32_t node_count;  ///< Nodes.
+};
+
+/// The view of a wide segment whose first word is at `base` (16-byte aligned).
+OOC_HD inline WideTreeletView segment_view(const std::uint32_t* base, const WideTreeletSegment& s) {
+  WideTreeletView v;
+  static_cast<TreeletGeometry&>(v) = treelet_geometry(base, s);
+  v.nodes = reinterpret_cast<const WideNode*>(base);
+  v.node_count = s.node_count;
+  return v;
+}
+
+/// An Hlbvh with its treelets in the 4-wide form (`widen_hlbvh`): the top nodes binary as
+/// the build left them (the tracer keeps them resident and suspends rays on them, §6), the
+/// treelets wide, each segment starting on a 16-word boundary.
+struct WideHlbvh {
+  using Segment = WideTreeletSegment;  ///< The treelets' descriptor (the segment table's).
+  std::uint64_t primitive_count = 0;   ///< Triangles the tree covers.
+  std::vector<Aabb> top_boxes;         ///< As `Hlbvh::top_boxes`.
+  std::vector<NodeLink> top_links;     ///< As `Hlbvh::top_links`.
+  std::vector<WideTreeletSegment> treelets;  ///< Treelets by first primitive, as the Hlbvh's.
+  SegmentWords segments;                     ///< Every wide segment, one after the other.
+  std::vector<std::uint32_t> triangle_ids;   ///< As `Hlbvh::triangle_ids`.
+
+  /// The view of treelet `k` on the host.
+  WideTreeletView treelet(std::uint64_t k) const { return segment_view(segments.data() + treelets[k].offset, treelets[k]); }
+  /// Bytes the tracer pages: 32 bytes a top node plus every wide segment.
+  std::uint64_t structure_bytes() const { return 32 * std::uint64_t(top_links.size()) + 4 * segments.size(); }
+  /// Bytes of the largest segment.
+  std::uint64_t largest_segment_bytes() const {
+    std::uint64_t most = 0;
+    for (const WideTreeletSegment& s : treelets) most = s.bytes() > most ? s.bytes() : most;
+    return most;
+  }
+};
+
+namespace detail {
+
+/// Half the surface area of `b` (the collapse's measure; empty boxes 0).
+inline double half_area(const Aabb& b) {
+  const double x = double(b.hi.x) - b.lo.x, y = double(b.hi.y) - b.lo.y, z = double(b.hi.z) - b.lo.z;
+  return x < 0 || y < 0 || z < 0 ? 0.0 : x * y + y * z + z * x;
+}
+
+/// Appends the wide nodes of binary treelet `v` to `out` (BFS order, node 0 from the
+/// root's children, or the root alone when it is a leaf). Children keep the binary order
+/// (lower primitives first), so the form is a function of the tree alone. A binary
+/// subtree of at most `leaf_triangles` triangles becomes one leaf over its range.
+inline void widen_treelet(const TreeletView& v, std::uint32_t leaf_triangles, std::vector<WideNode>& out) {
+  const std::size_t base = out.size();
+  // Each binary node's triangle range, children before parents (BFS order reversed).
+  std::vector<std::uint32_t> first(v.node_count), count(v.node_count);
+  for (std::uint32_t j = v.node_count; j-- > 0;) {
+    const NodeLink link = v.links[j];
+    first[j] = link.is_inner() ? first[link.index] : link.index;
+    count[j] = link.is_inner() ? count[link.index] + count[link.index + 1] : link.count;
+  }
+  auto opens = [&](std::uint32_t j) { return v.links[j].is_inner() && count[j] > leaf_triangles; };
+  std::vector<std::uint32_t> sources{0};  // binary node whose children start wide node i
+  for (std::size_t i = 0; i < sources.size(); ++i) {
+    const std::uint32_t b = sources[i];
+    std::uint32_t lanes[wide_lanes];
+    std::uint32_t used = 0;
+    if (opens(b)) {
+      lanes[used++] = v.links[b].index;
+      lanes[used++] = v.links[b].index + 1;
+    } else {
+      lanes[used++] = b;
+    }
+    // Open the inner lane of largest area (the first among equals) while a lane is free.
+    while (used < wide_lanes) {
+      std::uint32_t open = wide_lanes;
+      double most = -1.0;
+      for (std::uint32_t l = 0; l < used; ++l) {
+        if (!opens(lanes[l])) continue;
+        const double a = half_area(v.boxes[lanes[l]]);
+        if (a > most) most = a, open = l;
+      }
+      if (open == wide_lanes) break;
+      const std::uint32_t left = v.links[lanes[open]].index;
+      for (std::uint32_t l = used; l > open + 1; --l) lanes[l] = lanes[l - 1];
+      lanes[open] = left;
+      lanes[open + 1] = left + 1;
+      ++used;
+    }
+    WideNode n;
+    for (std::uint32_t l = 0; l < wide_lanes; ++l) {
+      const bool live = l < used;
+      const Aabb box = live ? v.boxes[lanes[l]] : Aabb::empty();
+      const float lo[3] = {box.lo.x, box.lo.y, box.lo.z}, hi[3] = {box.hi.x, box.hi.y, box.hi.z};
+      for (int a = 0; a < 3; ++a) {
+        n.side[0][a][l] = lo[a];
+        n.side[1][a][l] = hi[a];
+      }
+      if (!live) {
+        n.child[l] = 0;
+        n.count[l] = wide_empty_lane;
+      } else if (opens(lanes[l])) {
+        n.child[l] = std::uint32_t(sources.size());
+        n.count[l] = 0;
+        sources.push_back(lanes[l]);
+      } else {
+        n.child[l] = first[lanes[l]];
+        n.count[l] = count[lanes[l]];
+      }
+    }
+    out.push_back(n);
+  }
+  OOC_ASSERT(out.size() - base == sources.size());
+  (void)base;
+}
+
+}  // namespace detail
+
+/// Options of `widen_hlbvh`.
+struct WidenConfig {
+  /// A binary subtree of at most this many triangles becomes one wide leaf over its range
+  /// (the binary leaves stay leaves whatever their size). Larger leaves trade box tests
+  /// for triangle tests; the hits are the same bits for any value.
+  std::uint32_t leaf_triangles = 1;
+};
+
+/// The 4-wide form of `h` (see the file comment): the same top nodes, triangle ids and
+/// local geometry, each treelet's nodes collapsed. Host memory: the wide segments beside
+/// `h` until the caller drops `h`.
+inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
+  WideHlbvh w;
+  w.primitive_count = h.primitive_count;
+  w.top_boxes = h.top_boxes;
+  w.top_links = h.top_links;
+  w.triangle_ids = h.triangle_ids;
+  w.treelets.resize(h.treelets.size());
+  std::vector<std::vector<WideNode>> nodes(h.treelets.size());
+  std::uint64_t words = 0;
+  for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+    const TreeletSegment& s = h.treelets[k];
+    detail::widen_treelet(h.treelet(k), config.leaf_triangles, nodes[k]);
+    WideTreeletSegment& ws = w.treelets[k];
+    ws.offset = words;
+    ws.first_primitive = s.first_primitive;
+    ws.node_count = std::uint32_t(nodes[k].size());
+    ws.triangle_count = s.triangle_count;
+    ws.vertex_count = s.vertex_count;
+    ws.index_bytes = s.index_bytes;
+    words += (ws.words() + 15) / 16 * 16;
+  }
+  w.segments.resize(words);
+  for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+    const TreeletSegment& s = h.treelets[k];
+    const WideTreeletSegment& ws = w.treelets[k];
+    std::uint32_t* out = w.segments.data() + ws.offset;
+    std::memcpy(out, nodes[k].data(), sizeof(WideNode) * nodes[k].size());
+    const std::uint64_t geometry_words = s.words() - s.node_words_total();
+    std::memcpy(out + ws.node_words_total(), h.segments.data() + s.offset + s.node_words_total(), 4 * geometry_words);
+    std::memset(out + ws.words(), 0, 4 * ((ws.words() + 15) / 16 * 16 - ws.words()));
+    std::vector<WideNode>().swap(nodes[k]);
+  }
+  return w;
+}
+
+/// Stack entries the wide walk keeps a ray (three pushed a level at most).
+inline constexpr std::uint32_t max_wide_stack = 192;
+
+/// Stack entries a ray's walk of wide treelet `v` may need: three a level.
+inline std::uint32_t treelet_stack_entries(const WideTreeletView& v) {
+  std::vector<std::uint32_t> depth(v.node_count, 0);
+  std::uint32_t deepest = 0;
+  for (std::uint32_t i = 0; i < v.node_count; ++i) {  // BFS order: parents first
+    deepest = depth[i] > deepest ? depth[i] : deepest;
+    for (std::uint32_t l = 0; l < wide_lanes; ++l)
+      if (v.nodes[i].count[l] == 0 && v.nodes[i].child[l] < v.node_count) depth[v.nodes[i].child[l]] = depth[i] + 1;
+  }
+  return 3 * (deepest + 1);
+}
+/// The wide walk's stack capacity.
+inline constexpr std::uint32_t treelet_stack_capacity(const WideTreeletView&) { return max_wide_stack; }
+
+/// The per-ray values of the wide box test.
+struct WideBoxRay {
+#if OOC_BOX_LANES
+  __m128 origin[3];   ///< The origin's component, in every lane.
+  __m128 inverse[3];  ///< The inverse direction's component, in every lane.
+#endif
+  BoxRay box;               ///< The scalar test's values.
+  std::uint32_t near[3];    ///< Per axis, the side whose planes the ray enters by: 1 (hi) for a negative direction.
+};
+
+/// The wide test's values of a ray.
+OOC_HD OOC_FORCE_INLINE WideBoxRay make_wide_box_ray(const BoxRay& r) {
+  WideBoxRay w;
+  w.box = r;
+  const float o[3] = {r.origin.x, r.origin.y, r.origin.z}, inv[3] = {r.inverse.x, r.inverse.y, r.inverse.z};
+  for (int a = 0; a < 3; ++a) {
+#if OOC_BOX_LANES
+    w.origin[a] = _mm_set1_ps(o[a]);
+    w.inverse[a] = _mm_set1_ps(inv[a]);
+#else
+    (void)o;
+    (void)inv;
+#endif
+    w.near[a] = r.negative[a] ? 1u : 0u;
+  }
+  return w;
+}
+
+namespace detail {
+
+/// `intersect_wide` lane by lane in scalar code: the form of back ends without SSE2, and
+/// the tests' second check of the lanes.
+OOC_HD OOC_FORCE_INLINE std::uint32_t intersect_wide_scalar(const WideBoxRay& r, const WideNode& n, float tmin,
+                                                            float tmax, float tnear[wide_lanes]) {
+  constexpr float far_scale = 1.0f + 2.0f * rounding_gamma(3);
+  const float o[3] = {r.box.origin.x, r.box.origin.y, r.box.origin.z};
+  const float inv[3] = {r.box.inverse.x, r.box.inverse.y, r.box.inverse.z};
+  std::uint32_t mask = 0;
+  for (std::uint32_t l = 0; l < wide_lanes; ++l) {
+    float tn = tmin, tf = tmax;
+    for (int a = 0; a < 3; ++a) {
+      const float t0 = (n.side[r.near[a]][a][l] - o[a]) * inv[a];
+      const float t1 = (n.side[1 - r.near[a]][a][l] - o[a]) * inv[a] * far_scale;
+      tn = t0 > tn ? t0 : tn;
+      tf = t1 < tf ? t1 : tf;
+    }
+    tnear[l] = tn;
+    mask |= tn <= tf ? 1u << l : 0u;
+  }
+  return mask;
+}
+
+}  // namespace detail
+
+/// `intersect_box` on each of `n`'s four children at once: bit l of the result is set when
+/// the ray's segment [tmin, tmax] meets child l's box, whose entry distance is then
+/// `tnear[l]`. Each lane is computed with `intersect_box`'s operations in its order (a
+/// NaN from 0 * inf ignored the same way: `maxps(x, y)` is `x > y ? x : y`), so the bits
+/// are that test's on the child's box.
+OOC_HD OOC_FORCE_INLINE std::uint32_t intersect_wide(const WideBoxRay& r, const WideNode& n, float tmin, float tmax,
+                                                     float tnear[wide_lanes]) {
+#if OOC_BOX_LANES
+  constexpr float far_scale = 1.0f + 2.0f * rounding_gamma(3);
+  __m128 tn = _mm_set1_ps(tmin), tf = _mm_set1_ps(tmax);
+  const __m128 scale = _mm_set1_ps(far_scale);
+  for (int a = 0; a < 3; ++a) {
+    const __m128 near_plane = _mm_load_ps(n.side[r.near[a]][a]), far_plane = _mm_load_ps(n.side[1 - r.near[a]][a]);
+    const __m128 t0 = _mm_mul_ps(_mm_sub_ps(near_plane, r.origin[a]), r.inverse[a]);
+    const __m128 t1 = _mm_mul_ps(_mm_mul_ps(_mm_sub_ps(far_plane, r.origin[a]), r.inverse[a]), scale);
+    tn = _mm_max_ps(t0, tn);
+    tf = _mm_min_ps(t1, tf);
+  }
+  _mm_storeu_ps(tnear, tn);
+  return std::uint32_t(_mm_movemask_ps(_mm_cmple_ps(tn, tf)));
+#else
+  return detail::intersect_wide_scalar(r, n, tmin, tmax, tnear);
+#endif
+}
+
+/// Walks wide treelet `v` (whose first triangle is sorted position `first`) for the closest
+/// hit, as `traverse_treelet` walks a binary one: children met are visited nearest first,
+/// the others pushed with their entry distances and skipped on pop when a closer hit has
+/// been found since. The root's box is not tested (the top leaf that led here has it).
+template <TriangleTest Test>
+OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uint32_t first, const RayPrecomputed& r,
+                                              float tmin, Hit& best) {
+  std::uint32_t stack_child[max_wide_stack], stack_count[max_wide_stack];
+  float stack_t[max_wide_stack];
+  std::uint32_t sp = 0;
+  const WideBoxRay wr = make_wide_box_ray(r.box);
+  std::uint32_t child = 0, count = 0;  // wide node 0
+  for (;;) {
+    if (count == 0) {
+      const WideNode& n = v.nodes[child];
+      float tn[wide_lanes];
+      std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn);
+      if (hits != 0) {
+        // The lanes met, nearest first (insertion by entry distance; lane order among equals).
+        std::uint32_t order[wide_lanes];
+        std::uint32_t met = 0;
+        for (; hits != 0; hits &= hits - 1) {
+          const std::uint32_t l = std::uint32_t(__builtin_ctz(hits));
+          std::uint32_t j = met++;
+          for (; j > 0 && tn[order[j - 1]] > tn[l]; --j) order[j] = order[j - 1];
+          order[j] = l;
+        }
+        for (std::uint32_t j = met; j-- > 1;) {
+          OOC_ASSERT(sp < max_wide_stack);
+          const std::uint32_t l = order[j];
+          stack_child[sp] = n.child[l];
+          stack_count[sp] = n.count[l];
+          stack_t[sp] = tn[l];
+          ++sp;
+        }
+        child = n.child[order[0]];
+        count = n.count[order[0]];
+        if (count == 0) {
+          OOC_PREFETCH(v.nodes + child);
+          OOC_PREFETCH(reinterpret_cast<const char*>(v.nodes + child) + 64);
+        }
+        continue;
+      }
+    } else {
+      intersect_leaf<Test>(v, first, child, count, r, tmin, best);
+    }
+    // Pop the next entry still nearer than the best hit.
+    for (;;) {
+      if (sp == 0) return;
+      --sp;
+      if (stack_t[sp] <= cull_distance(best.t)) {
+        child = stack_child[sp];
+        count = stack_count[sp];
+        break;
+      }
+    }
+  }
+}
+
+}  // namespace ooc

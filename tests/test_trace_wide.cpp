@@ -1,0 +1,259 @@
+// The tracer's 4-wide treelets (trace/wide_bvh.hpp): the collapse keeps the binary tree's
+// boxes and leaves (every triangle in exactly one leaf, each lane's box enclosing its
+// subtree's corners, the local geometry word for word, children after their parents), the
+// four-lane box test gives the scalar slab test's bits lane by lane (random and special
+// values: zero directions, rays in a box's planes, infinite and empty boxes), and the wide
+// walk gives the binary walk's hits bit for bit (the oracle: the binary walk, itself
+// checked against Embree and brute force in test_trace_traversal.cpp).
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <random>
+#include <string>
+#include <vector>
+
+#include <ooc/bvh.hpp>
+#include <ooc/scene.hpp>
+#include <ooc/trace/traverse.hpp>
+#include <ooc/trace/wide_bvh.hpp>
+
+#include "backends.hpp"
+#include "trace_test_util.hpp"
+
+namespace {
+
+using ooc::Hit;
+using ooc::Ray;
+
+/// Checks wide treelet k of `w` against binary treelet k of `h` (leaves of at most
+/// `largest_leaf` triangles); counts its leaf lanes.
+void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, std::uint32_t largest_leaf,
+                   std::uint64_t& leaves) {
+  const ooc::TreeletView b = h.treelet(k);
+  const ooc::WideTreeletView v = w.treelet(k);
+  const ooc::TreeletSegment& bs = h.treelets[k];
+  const ooc::WideTreeletSegment& ws = w.treelets[k];
+  CHECK(ws.first_primitive == bs.first_primitive);
+  CHECK(ws.triangle_count == bs.triangle_count);
+  CHECK(reinterpret_cast<std::uintptr_t>(v.nodes) % 16 == 0);
+  // The local geometry, word for word.
+  const std::uint64_t geometry_words = bs.words() - bs.node_words_total();
+  CHECK(ws.words() - ws.node_words_total() == geometry_words);
+  CHECK(std::memcmp(w.segments.data() + ws.offset + ws.node_words_total(),
+                    h.segments.data() + bs.offset + bs.node_words_total(), 4 * geometry_words) == 0);
+  // Lanes: live ones first, each inner child after its parent and named once, each leaf
+  // triangle covered once, each box enclosing its subtree's corners.
+  std::vector<int> named(v.node_count, 0), covered(v.triangle_count, 0);
+  named[0] = 1;
+  std::uint64_t bad_order = 0, bad_empty = 0, bad_box = 0, few_lanes = 0;
+  // Corners under each node (a post-order pass over BFS order: children after parents).
+  std::vector<ooc::Aabb> under(v.node_count, ooc::Aabb::empty());
+  auto grow_leaf = [&](ooc::Aabb& box, std::uint32_t first, std::uint32_t count) {
+    for (std::uint32_t i = first; i < first + count; ++i)
+      for (std::uint32_t c = 0; c < 3; ++c) box.grow(v.corner(i, c));
+  };
+  for (std::uint32_t i = v.node_count; i-- > 0;) {
+    const ooc::WideNode& n = v.nodes[i];
+    std::uint32_t live = 0;
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+      const ooc::Aabb box{{n.side[0][0][l], n.side[0][1][l], n.side[0][2][l]},
+                          {n.side[1][0][l], n.side[1][1][l], n.side[1][2][l]}};
+      if (n.count[l] == ooc::wide_empty_lane) {
+        const ooc::Aabb e = ooc::Aabb::empty();
+        bad_empty += std::memcmp(&box, &e, sizeof box) != 0 ? 1 : 0;
+        continue;
+      }
+      bad_order += l != live ? 1 : 0;  // a live lane after an empty one
+      ++live;
+      ooc::Aabb content = ooc::Aabb::empty();
+      if (n.count[l] == 0) {
+        const std::uint32_t c = n.child[l];
+        REQUIRE(c < v.node_count);
+        bad_order += c <= i ? 1 : 0;
+        ++named[c];
+        content = under[c];
+      } else {
+        REQUIRE(std::uint64_t(n.child[l]) + n.count[l] <= v.triangle_count);
+        bad_box += n.count[l] > largest_leaf ? 1 : 0;
+        for (std::uint32_t t = n.child[l]; t < n.child[l] + n.count[l]; ++t) ++covered[t];
+        grow_leaf(content, n.child[l], n.count[l]);
+        ++leaves;
+      }
+      bad_box += (content.lo.x < box.lo.x || content.lo.y < box.lo.y || content.lo.z < box.lo.z ||
+                  content.hi.x > box.hi.x || content.hi.y > box.hi.y || content.hi.z > box.hi.z)
+                     ? 1
+                     : 0;
+      for (const ooc::Vec3f& p : {content.lo, content.hi}) under[i].grow(p);
+    }
+    // Two or more children, unless the treelet's root is a leaf (one lane).
+    few_lanes += (live < 2 && !(i == 0 && !b.links[0].is_inner())) ? 1 : 0;
+  }
+  CHECK(bad_order == 0);
+  CHECK(bad_empty == 0);
+  CHECK(bad_box == 0);
+  CHECK(few_lanes == 0);
+  std::uint64_t named_once = 0, covered_once = 0;
+  for (int c : named) named_once += c == 1 ? 1 : 0;
+  for (int c : covered) covered_once += c == 1 ? 1 : 0;
+  CHECK(named_once == v.node_count);
+  CHECK(covered_once == v.triangle_count);
+}
+
+}  // namespace
+
+TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in one leaf, over the same geometry") {
+  struct Case {
+    std::string spec;
+    std::uint64_t threshold;
+    std::uint32_t leaf;
+    std::uint32_t wide_leaf = 1;  // WidenConfig::leaf_triangles
+  };
+  const std::string bunny = std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj";
+  for (const Case& c : {Case{bunny, 2048, 1}, Case{bunny, 16384, 4}, Case{"builtin:soup:triangles=5000", 512, 1},
+                        Case{"builtin:shelves:copies=1:shelves=1", 4096, 1}, Case{bunny, 2048, 1, 3}}) {
+    CAPTURE(c.spec);
+    CAPTURE(c.leaf);
+    CAPTURE(c.wide_leaf);
+    const ooc::LoadedScene loaded = ooc::load_scene(c.spec);
+    const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), c.threshold, c.leaf);
+    ooc::WidenConfig widen;
+    widen.leaf_triangles = c.wide_leaf;
+    const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
+    REQUIRE(w.treelets.size() == h.treelets.size());
+    CHECK(w.top_links.size() == h.top_links.size());
+    CHECK(std::memcmp(w.top_boxes.data(), h.top_boxes.data(), h.top_boxes.size() * sizeof(ooc::Aabb)) == 0);
+    CHECK(w.triangle_ids == h.triangle_ids);
+    std::uint64_t wide_nodes = 0, binary_leaves = 0, wide_leaves = 0;
+    for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+      check_treelet(h, w, k, std::max(c.leaf, c.wide_leaf), wide_leaves);
+      wide_nodes += w.treelets[k].node_count;
+      const ooc::TreeletView b = h.treelet(k);
+      for (std::uint32_t j = 0; j < b.node_count; ++j) binary_leaves += b.links[j].is_inner() ? 0 : 1;
+    }
+    // The binary leaves are the wide leaves (fewer when small subtrees become leaves), and
+    // the collapse removes most nodes: a binary tree of n leaves has n - 1 inner nodes, a
+    // full 4-wide one (n - 1) / 3.
+    if (c.wide_leaf == 1) CHECK(wide_leaves == binary_leaves);
+    if (c.wide_leaf > 1) CHECK(2 * wide_leaves < binary_leaves);
+    CHECK(2 * wide_nodes < binary_leaves);
+    MESSAGE(c.spec, " (leaf ", c.leaf, "): ", h.node_count() - h.top_links.size(), " binary treelet nodes, ", wide_nodes,
+            " wide; ", h.structure_bytes(), " against ", w.structure_bytes(), " bytes");
+  }
+}
+
+TEST_CASE("wide: the four-lane box test gives the scalar slab test's bits lane by lane") {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> coord(-4.0f, 4.0f);
+  const float inf = __builtin_huge_valf();
+  // Values that meet the slab test's special cases: zero components (inverse +-inf), box
+  // planes through the origin (0 * inf = NaN), flat and infinite boxes, the empty box.
+  const float specials[] = {0.0f, -0.0f, 1.0f, -1.0f, inf, -inf, 1e-38f, 3e38f};
+  std::uint64_t lanes = 0, differ = 0, scalar_differ = 0, met = 0;
+  for (int trial = 0; trial < 20000; ++trial) {
+    auto pick = [&](bool special) { return special ? specials[rng() % 8] : coord(rng); };
+    const bool odd = trial % 3 == 0;
+    Ray ray{{pick(odd && rng() % 2), pick(odd && rng() % 2), pick(odd && rng() % 2)}, 0.0f,
+            {pick(odd && rng() % 2), pick(odd && rng() % 2), pick(odd && rng() % 2)}, inf};
+    if (!std::isfinite(ray.origin.x) || !std::isfinite(ray.origin.y) || !std::isfinite(ray.origin.z)) continue;
+    if (ray.direction.x == 0 && ray.direction.y == 0 && ray.direction.z == 0) ray.direction.x = 1.0f;
+    ray.tmax = (trial % 5 == 0) ? 2.0f : inf;
+    const ooc::BoxRay r = ooc::make_box_ray(ray);
+    const ooc::WideBoxRay wr = ooc::make_wide_box_ray(r);
+    ooc::WideNode n;
+    ooc::Aabb boxes[ooc::wide_lanes];
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+      ooc::Aabb& b = boxes[l];
+      if ((trial + l) % 11 == 0) {
+        b = ooc::Aabb::empty();
+      } else {
+        const bool special = (trial + l) % 4 == 0;
+        float p[3], q[3];
+        for (int a = 0; a < 3; ++a) {
+          p[a] = pick(special && rng() % 2);
+          q[a] = (rng() % 7 == 0) ? p[a] : pick(special && rng() % 2);  // some flat boxes
+          if (p[a] > q[a]) std::swap(p[a], q[a]);
+        }
+        b = ooc::Aabb{{p[0], p[1], p[2]}, {q[0], q[1], q[2]}};
+      }
+      const float lo[3] = {b.lo.x, b.lo.y, b.lo.z}, hi[3] = {b.hi.x, b.hi.y, b.hi.z};
+      for (int a = 0; a < 3; ++a) {
+        n.side[0][a][l] = lo[a];
+        n.side[1][a][l] = hi[a];
+      }
+    }
+    float tn[ooc::wide_lanes], ts[ooc::wide_lanes];
+    const std::uint32_t mask = ooc::intersect_wide(wr, n, ray.tmin, ray.tmax, tn);
+    const std::uint32_t scalar = ooc::detail::intersect_wide_scalar(wr, n, ray.tmin, ray.tmax, ts);
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+      float t = 0.0f;
+      const bool hit = ooc::intersect_box(r, boxes[l], ray.tmin, ray.tmax, t);
+      ++lanes;
+      met += hit ? 1 : 0;
+      const bool lane_hit = (mask >> l) & 1u, scalar_hit = (scalar >> l) & 1u;
+      differ += (lane_hit != hit || (hit && std::memcmp(&tn[l], &t, sizeof t) != 0)) ? 1 : 0;
+      scalar_differ += (scalar_hit != hit || (hit && std::memcmp(&ts[l], &t, sizeof t) != 0)) ? 1 : 0;
+    }
+  }
+  CHECK(differ == 0);
+  CHECK(scalar_differ == 0);
+  CHECK(met > lanes / 20);  // the boxes are met often enough to compare entry distances
+  CHECK(met < lanes);
+}
+
+TEST_CASE("wide: the wide walk gives the binary walk's hits bit for bit") {
+  const std::string bunny = std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj";
+  for (const std::string& spec : {bunny, std::string("builtin:soup:triangles=20000"),
+                                  std::string("builtin:far:triangles=20000:offset=1000:size=0.05")}) {
+    CAPTURE(spec);
+    const ooc::LoadedScene loaded = ooc::load_scene(spec);
+    const ooc::TriangleView view = loaded.scene.view();
+    for (std::uint32_t leaf : {1u, 4u}) {
+      CAPTURE(leaf);
+      const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 1024, leaf);
+      ooc::WidenConfig widen;
+      widen.leaf_triangles = leaf == 1 ? 1 : 8;  // subtrees of up to 8 as one leaf
+      const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
+      std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 5000, 11 + leaf);
+      for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
+        const ooc::HlbvhInCore binary(h, test);
+        const ooc::HlbvhInCore wide(w, test);
+        std::uint64_t same = 0, hits = 0;
+        for (const Ray& r : rays) {
+          const Hit a = binary.trace(r), b = wide.trace(r);
+          same += ooc_test::same_hit(a, b) ? 1 : 0;
+          hits += a.hit() ? 1 : 0;
+        }
+        CHECK(same == rays.size());
+        CHECK(hits > rays.size() / 4);
+      }
+    }
+  }
+  // Rays from inside a closed mesh toward its shared vertices and edges (ties at equal t
+  // broken the same way) and axis-parallel rays.
+  const ooc_test::Mesh m = ooc_test::icosphere(3, 2.0f, {1.0f, 0.5f, -0.25f});
+  const ooc::Scene scene = ooc_test::mesh_scene(m);
+  const ooc::Hlbvh h = ooc_test::build_hlbvh(scene.view(), 256);
+  const ooc::WideHlbvh w = ooc::widen_hlbvh(h);
+  std::vector<Ray> rays;
+  const ooc::Vec3f o{1.0f, 0.5f, -0.25f};
+  for (const ooc::Vec3f& v : m.vertices) rays.push_back(Ray{o, 0.0f, {v.x - o.x, v.y - o.y, v.z - o.z}, 1e30f});
+  for (int axis = 0; axis < 3; ++axis)
+    for (float sign : {1.0f, -1.0f}) {
+      ooc::Vec3f d{0.0f, 0.0f, 0.0f};
+      (axis == 0 ? d.x : axis == 1 ? d.y : d.z) = sign;
+      for (const ooc::Vec3f& v : m.vertices) rays.push_back(Ray{v, 0.0f, d, 1e30f});
+    }
+  const ooc::HlbvhInCore binary(h);
+  const ooc::HlbvhInCore wide(w);
+  std::uint64_t same = 0, misses = 0;
+  for (const Ray& r : rays) {
+    const Hit a = binary.trace(r), b = wide.trace(r);
+    same += ooc_test::same_hit(a, b) ? 1 : 0;
+    misses += b.hit() ? 0 : 1;
+  }
+  CHECK(same == rays.size());
+  CHECK(misses < rays.size() / 2);
+}
