@@ -102,6 +102,44 @@ void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, 
   CHECK(covered_once == v.triangle_count);
 }
 
+/// Checks the wide top tree of `w` against the binary top of `h`: every treelet named by
+/// exactly one lane, whose box is the binary top leaf's; inner children after their
+/// parents, each named once; every live lane's box one of the binary top boxes.
+void check_top(const ooc::Hlbvh& h, const ooc::WideHlbvh& w) {
+  REQUIRE(!w.top_nodes.empty());
+  std::vector<int> named(w.top_nodes.size(), 0), treelets(h.treelets.size(), 0);
+  named[0] = 1;
+  std::uint64_t bad = 0;
+  auto same_box = [](const ooc::Aabb& a, const ooc::Aabb& b) { return std::memcmp(&a, &b, sizeof a) == 0; };
+  for (std::size_t i = 0; i < w.top_nodes.size(); ++i) {
+    const ooc::WideNode& n = w.top_nodes[i];
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+      if (n.count[l] == ooc::wide_empty_lane) continue;
+      const ooc::Aabb box{{n.side[0][0][l], n.side[0][1][l], n.side[0][2][l]},
+                          {n.side[1][0][l], n.side[1][1][l], n.side[1][2][l]}};
+      if (n.count[l] == ooc::hlbvh_treelet_link) {
+        REQUIRE(n.child[l] < h.treelets.size());
+        ++treelets[n.child[l]];
+        bad += same_box(box, h.treelet(n.child[l]).boxes[0]) ? 0 : 1;
+      } else {
+        REQUIRE(n.count[l] == 0);
+        REQUIRE(n.child[l] < w.top_nodes.size());
+        bad += n.child[l] <= i ? 1 : 0;
+        ++named[n.child[l]];
+        bool found = false;
+        for (const ooc::Aabb& b : h.top_boxes) found = found || same_box(box, b);
+        bad += found ? 0 : 1;
+      }
+    }
+  }
+  CHECK(bad == 0);
+  std::uint64_t named_once = 0, treelets_once = 0;
+  for (int c : named) named_once += c == 1 ? 1 : 0;
+  for (int c : treelets) treelets_once += c == 1 ? 1 : 0;
+  CHECK(named_once == w.top_nodes.size());
+  CHECK(treelets_once == h.treelets.size());
+}
+
 }  // namespace
 
 TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in one leaf, over the same geometry") {
@@ -123,9 +161,8 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
     widen.leaf_triangles = c.wide_leaf;
     const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
     REQUIRE(w.treelets.size() == h.treelets.size());
-    CHECK(w.top_links.size() == h.top_links.size());
-    CHECK(std::memcmp(w.top_boxes.data(), h.top_boxes.data(), h.top_boxes.size() * sizeof(ooc::Aabb)) == 0);
     CHECK(w.triangle_ids == h.triangle_ids);
+    check_top(h, w);
     std::uint64_t wide_nodes = 0, binary_leaves = 0, wide_leaves = 0;
     for (std::size_t k = 0; k < h.treelets.size(); ++k) {
       check_treelet(h, w, k, std::max(c.leaf, c.wide_leaf), wide_leaves);

@@ -28,6 +28,7 @@
 #include <cstdint>
 #include <memory>
 #include <type_traits>
+#include <utility>
 #include <stdexcept>
 #include <string>
 
@@ -92,6 +93,7 @@ struct TraceInitKernel {
   std::uint32_t* stacks;
   std::uint32_t stack_stride;
   std::uint32_t root_count;  // 1, or 0 for an empty hierarchy
+  std::uint32_t root_entry;  // the top walk's entry of the root
   std::uint64_t n;
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
@@ -100,18 +102,17 @@ struct TraceInitKernel {
       if (i >= n) return;
       best[i] = miss_hit(rays[i].tmax);
       stack_size[i] = root_count;
-      stacks[i * stack_stride] = 0;
+      stacks[i * stack_stride] = root_entry;
     });
   }
 };
 
 /// One round: continues every active ray from its top stack until done or suspended.
-template <TriangleTest Test, class Segment>
+template <TriangleTest Test, class Segment, class TopView>
 struct TraceRoundKernel {
   static constexpr std::uint32_t block_threads = 64;
   using View = decltype(segment_view(nullptr, Segment{}));  // the treelets' layout
-  const Aabb* top_boxes;
-  const NodeLink* top_links;
+  TopView top;
   SegmentTableView<Segment> segments;
   const Ray* rays;
   Hit* best;
@@ -147,8 +148,8 @@ struct TraceRoundKernel {
       std::uint32_t deferred_nodes[max_deferred_treelets];
       DeferredTreelets deferred{deferred_nodes, deferred_treelets, 0};
       // Done (sp == 0) or suspended on missing treelets (their requests raised).
-      traverse_top<Test, View>(
-          top_boxes, top_links, stack, stack_t, sp, r, ray.tmin, hit, deferred,
+      top.template walk<Test, View>(
+          stack, stack_t, sp, r, ray.tmin, hit, deferred,
           [&](std::uint32_t k, View& view, std::uint32_t& first) { return table.find(block, k, view, first); });
       OOC_ASSERT(sp <= stack_stride);
       best[i] = hit;
@@ -183,8 +184,12 @@ class HlbvhTracer {
   HlbvhTracer& operator=(const HlbvhTracer&) = delete;
   /// Returns the top nodes to the arena (the table returns its own).
   ~HlbvhTracer() {
-    arena_.free(top_links_);
-    arena_.free(top_boxes_);
+    if constexpr (std::is_same_v<Hierarchy, WideHlbvh>) {
+      arena_.free(top_nodes_);
+    } else {
+      arena_.free(top_links_);
+      arena_.free(top_boxes_);
+    }
   }
 
   /// The hierarchy traced (the owned wide copy when built from an Hlbvh).
@@ -197,7 +202,8 @@ class HlbvhTracer {
   /// Device bytes held for the tracer's life: top nodes, segment descriptors, table, pool.
   std::uint64_t resident_bytes() const {
     return DeviceArena<Device>::template footprint<Aabb>(top_boxes_.size) +
-           DeviceArena<Device>::template footprint<NodeLink>(top_links_.size) + table_.device_bytes();
+           DeviceArena<Device>::template footprint<NodeLink>(top_links_.size) +
+           DeviceArena<Device>::template footprint<WideNode>(top_nodes_.size) + table_.device_bytes();
   }
   /// Device bytes one ray's buffers take in a batch.
   std::uint64_t bytes_per_ray() const {
@@ -229,7 +235,7 @@ class HlbvhTracer {
       arena_.upload(d_rays, rays + start, "trace.rays");
       device.launch("trace.init", blocks_for(m, detail::TraceInitKernel::block_threads),
                     detail::TraceInitKernel{d_rays.data, d_best.data, d_size.data, d_stacks.data, stride,
-                                            h_.top_links.empty() ? 0u : 1u, m});
+                                            top_is_empty(h_) ? 0u : 1u, top_device_view().root_entry, m});
       for (std::uint64_t round = 0;; ++round) {
         if (round >= config_.max_rounds)
           throw TraceError("ooc: trace: batch of " + std::to_string(m) + " rays stopped after " +
@@ -262,15 +268,20 @@ class HlbvhTracer {
         config_(checked_config(config, depths_)),
         table_(arena, h_, config.segment_budget_bytes == 0 ? everything_bytes(h_) : config.segment_budget_bytes,
                config.serve_order) {
-    top_boxes_ = arena_.template allocate<Aabb>(h_.top_boxes.size(), "trace.top_boxes");
-    try {
-      top_links_ = arena_.template allocate<NodeLink>(h_.top_links.size(), "trace.top_links");
-    } catch (...) {
-      arena_.free(top_boxes_);
-      throw;
+    if constexpr (std::is_same_v<Hierarchy, WideHlbvh>) {
+      top_nodes_ = arena_.template allocate<WideNode>(h_.top_nodes.size(), "trace.top_nodes");
+      arena_.upload(top_nodes_, h_.top_nodes.data(), "trace.top_nodes");
+    } else {
+      top_boxes_ = arena_.template allocate<Aabb>(h_.top_boxes.size(), "trace.top_boxes");
+      try {
+        top_links_ = arena_.template allocate<NodeLink>(h_.top_links.size(), "trace.top_links");
+      } catch (...) {
+        arena_.free(top_boxes_);
+        throw;
+      }
+      arena_.upload(top_boxes_, h_.top_boxes.data(), "trace.top_nodes");
+      arena_.upload(top_links_, h_.top_links.data(), "trace.top_nodes");
     }
-    arena_.upload(top_boxes_, h_.top_boxes.data(), "trace.top_nodes");
-    arena_.upload(top_links_, h_.top_links.data(), "trace.top_nodes");
     if (config_.preload_when_fits) table_.preload_if_all_fit();
   }
   /// The options with `deferred_treelets` checked and lowered to the stacks' room.
@@ -306,18 +317,27 @@ class HlbvhTracer {
     return batch > 0 ? batch : 1;
   }
 
+  using TopView = decltype(top_view(std::declval<const Hierarchy&>()));
+  /// The device copy's view of the top tree.
+  TopView top_device_view() const {
+    if constexpr (std::is_same_v<Hierarchy, WideHlbvh>)
+      return WideTopView{top_nodes_.data};
+    else
+      return BinaryTopView{top_boxes_.data, top_links_.data};
+  }
+
   void launch_round(DeviceSpan<Ray> rays, DeviceSpan<Hit> best, DeviceSpan<std::uint32_t> size,
                     DeviceSpan<std::uint32_t> stacks, std::uint32_t stride, std::uint64_t m) {
     Device& device = arena_.device();
     if (config_.triangle_test == TriangleTest::watertight) {
-      using K = detail::TraceRoundKernel<TriangleTest::watertight, typename Hierarchy::Segment>;
+      using K = detail::TraceRoundKernel<TriangleTest::watertight, typename Hierarchy::Segment, TopView>;
       device.launch("trace.round", blocks_for(m, K::block_threads),
-                    K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
+                    K{top_device_view(), table_.view(), rays.data, best.data, size.data, stacks.data,
                       stride, config_.deferred_treelets, m});
     } else {
-      using K = detail::TraceRoundKernel<TriangleTest::fast, typename Hierarchy::Segment>;
+      using K = detail::TraceRoundKernel<TriangleTest::fast, typename Hierarchy::Segment, TopView>;
       device.launch("trace.round", blocks_for(m, K::block_threads),
-                    K{top_boxes_.data, top_links_.data, table_.view(), rays.data, best.data, size.data, stacks.data,
+                    K{top_device_view(), table_.view(), rays.data, best.data, size.data, stacks.data,
                       stride, config_.deferred_treelets, m});
     }
   }
@@ -328,8 +348,9 @@ class HlbvhTracer {
   HlbvhDepths depths_;
   TracerConfig config_;
   SegmentTable<Device, Hierarchy> table_;
-  DeviceSpan<Aabb> top_boxes_{};
-  DeviceSpan<NodeLink> top_links_{};
+  DeviceSpan<Aabb> top_boxes_{};       ///< Binary top nodes' boxes (an Hlbvh).
+  DeviceSpan<NodeLink> top_links_{};   ///< Their links.
+  DeviceSpan<WideNode> top_nodes_{};   ///< Wide top nodes (a WideHlbvh).
 };
 
 }  // namespace ooc

@@ -44,6 +44,7 @@ inline constexpr float untested_entry = -__builtin_huge_valf();
 /// Depth of a hierarchy's top tree and the stack its treelet walks need.
 struct HlbvhDepths {
   std::uint32_t top = 0;            ///< Deepest top node, in edges from the root (0: the root alone).
+  std::uint32_t top_stack = 1;      ///< Most top-stack entries the top walk may need (binary: top + 1).
   std::uint32_t treelet_stack = 0;  ///< Most stack entries a treelet walk may need (`treelet_stack_entries`).
   std::uint32_t treelet_stack_capacity = max_traversal_stack;  ///< What the walk of the treelets' layout has.
 };
@@ -71,6 +72,7 @@ template <class Hierarchy>
 HlbvhDepths hlbvh_depths(const Hierarchy& h) {
   HlbvhDepths d;
   d.top = binary_tree_depth(h.top_links.data(), h.top_links.size());
+  d.top_stack = d.top + 1;
   for (std::size_t k = 0; k < h.treelets.size(); ++k) {
     const auto view = h.treelet(k);
     const std::uint32_t t = treelet_stack_entries(view);
@@ -83,18 +85,19 @@ HlbvhDepths hlbvh_depths(const Hierarchy& h) {
 /// Most large roots a ray may pass over in one round (`DeferredTreelets::capacity`).
 inline constexpr std::uint32_t max_deferred_treelets = 32;
 
-/// Top-stack entries a suspended ray may hold: one per level descended, plus the large
-/// root pushed back, plus the `deferred` large roots it passed over.
+/// Top-stack entries a suspended ray may hold: what its walk pushes (binary: one per level
+/// descended, plus the large root pushed back), plus the `deferred` large roots it passed
+/// over.
 inline std::uint32_t top_stack_entries(const HlbvhDepths& d, std::uint32_t deferred = 0) {
-  return d.top + 1 + deferred;
+  return d.top_stack + deferred;
 }
 
 /// Throws std::length_error when `h` is too deep for the kernels' fixed stacks with
 /// `deferred` passed-over large roots a ray.
 inline void check_stack_depths(const HlbvhDepths& d, std::uint32_t deferred = 0) {
   if (top_stack_entries(d, deferred) > max_traversal_stack || d.treelet_stack > d.treelet_stack_capacity)
-    throw std::length_error("ooc: trace: the hierarchy is too deep for the traversal stacks (top depth " +
-                            std::to_string(d.top) + " + 1 + " + std::to_string(deferred) + " deferred treelets must be at most " +
+    throw std::length_error("ooc: trace: the hierarchy is too deep for the traversal stacks (the top walk's " +
+                            std::to_string(d.top_stack) + " entries + " + std::to_string(deferred) + " deferred treelets must be at most " +
                             std::to_string(max_traversal_stack) + ", and the treelets need " +
                             std::to_string(d.treelet_stack) + " stack entries of " +
                             std::to_string(d.treelet_stack_capacity) + ")");
@@ -286,6 +289,26 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
   }
 }
 
+/// The top tree of the build's binary layout as the top walk reads it: a POD passed by
+/// value to kernels (`Hlbvh::top_view` on the host; the tracer's device copy).
+struct BinaryTopView {
+  const Aabb* boxes;      ///< Top-node boxes.
+  const NodeLink* links;  ///< Top-node links.
+  /// The entry that starts a ray's top stack (the root).
+  static constexpr std::uint32_t root_entry = 0;
+  /// `traverse_top` over this tree.
+  template <TriangleTest Test, class View, class Resolve>
+  OOC_HD OOC_FORCE_INLINE bool walk(std::uint32_t* stack, float* stack_t, std::uint32_t& sp, const RayPrecomputed& r,
+                                    float tmin, Hit& best, DeferredTreelets& deferred, Resolve&& resolve) const {
+    return traverse_top<Test, View>(boxes, links, stack, stack_t, sp, r, tmin, best, deferred, resolve);
+  }
+};
+
+/// The host view of `h`'s top tree.
+inline BinaryTopView top_view(const Hlbvh& h) { return BinaryTopView{h.top_boxes.data(), h.top_links.data()}; }
+/// True when `h` has no top node (no triangles).
+inline bool top_is_empty(const Hlbvh& h) { return h.top_links.empty(); }
+
 /// A plain host tracer over a hierarchy in host memory (every treelet at hand): an `Hlbvh`
 /// (binary treelets) or a `WideHlbvh` (trace/wide_bvh.hpp). The in-core reference for
 /// tests and the in-core rate for benchmarks. Thread-safe (`trace` is const).
@@ -306,22 +329,23 @@ class HlbvhInCore {
   template <TriangleTest Test>
   Hit trace_with(const Ray& ray) const {
     Hit best = miss_hit(ray.tmax);
-    if (h_.top_links.empty()) return best;
+    if (top_is_empty(h_)) return best;
     const RayPrecomputed r = precompute_ray(ray);
+    const auto top = top_view(h_);
     std::uint32_t stack[max_traversal_stack];
     float stack_t[max_traversal_stack];
     std::uint32_t sp = 1;
-    stack[0] = 0;
+    stack[0] = top.root_entry;
     stack_t[0] = untested_entry;
     const Hierarchy& h = h_;
     DeferredTreelets none;  // every treelet is at hand
     using View = decltype(h.treelet(0));
-    traverse_top<Test, View>(h.top_boxes.data(), h.top_links.data(), stack, stack_t, sp, r, ray.tmin, best, none,
-                       [&h](std::uint32_t k, View& view, std::uint32_t& first) {
-                         view = h.treelet(k);
-                         first = std::uint32_t(h.treelets[k].first_primitive);
-                         return true;
-                       });
+    top.template walk<Test, View>(stack, stack_t, sp, r, ray.tmin, best, none,
+                                  [&h](std::uint32_t k, View& view, std::uint32_t& first) {
+                                    view = h.treelet(k);
+                                    first = std::uint32_t(h.treelets[k].first_primitive);
+                                    return true;
+                                  });
     if (best.triangle != no_hit) best.triangle = h.triangle_ids[best.triangle];
     return best;
   }

@@ -75,22 +75,21 @@ OOC_HD inline WideTreeletView segment_view(const std::uint32_t* base, const Wide
   return v;
 }
 
-/// An Hlbvh with its treelets in the 4-wide form (`widen_hlbvh`): the top nodes binary as
-/// the build left them (the tracer keeps them resident and suspends rays on them, §6), the
-/// treelets wide, each segment starting on a 16-word boundary.
+/// An Hlbvh in the 4-wide form (`widen_hlbvh`): the top tree's nodes wide (a lane of
+/// count `hlbvh_treelet_link` is a large root, `child` its treelet), each treelet's nodes
+/// wide, each segment starting on a 16-word boundary.
 struct WideHlbvh {
   using Segment = WideTreeletSegment;  ///< The treelets' descriptor (the segment table's).
   std::uint64_t primitive_count = 0;   ///< Triangles the tree covers.
-  std::vector<Aabb> top_boxes;         ///< As `Hlbvh::top_boxes`.
-  std::vector<NodeLink> top_links;     ///< As `Hlbvh::top_links`.
+  std::vector<WideNode> top_nodes;     ///< The top tree, BFS order, the root's children first (empty for no triangles).
   std::vector<WideTreeletSegment> treelets;  ///< Treelets by first primitive, as the Hlbvh's.
   SegmentWords segments;                     ///< Every wide segment, one after the other.
   std::vector<std::uint32_t> triangle_ids;   ///< As `Hlbvh::triangle_ids`.
 
   /// The view of treelet `k` on the host.
   WideTreeletView treelet(std::uint64_t k) const { return segment_view(segments.data() + treelets[k].offset, treelets[k]); }
-  /// Bytes the tracer pages: 32 bytes a top node plus every wide segment.
-  std::uint64_t structure_bytes() const { return 32 * std::uint64_t(top_links.size()) + 4 * segments.size(); }
+  /// Bytes the tracer holds: the top nodes plus every wide segment.
+  std::uint64_t structure_bytes() const { return sizeof(WideNode) * std::uint64_t(top_nodes.size()) + 4 * segments.size(); }
   /// Bytes of the largest segment.
   std::uint64_t largest_segment_bytes() const {
     std::uint64_t most = 0;
@@ -107,28 +106,31 @@ inline double half_area(const Aabb& b) {
   return x < 0 || y < 0 || z < 0 ? 0.0 : x * y + y * z + z * x;
 }
 
-/// Appends the wide nodes of binary treelet `v` to `out` (BFS order, node 0 from the
-/// root's children, or the root alone when it is a leaf). Children keep the binary order
-/// (lower primitives first), so the form is a function of the tree alone. A binary
-/// subtree of at most `leaf_triangles` triangles becomes one leaf over its range.
-inline void widen_treelet(const TreeletView& v, std::uint32_t leaf_triangles, std::vector<WideNode>& out) {
+/// Appends the wide nodes of the BFS-ordered binary tree of `node_count` nodes (`boxes`,
+/// `links`, children adjacent) to `out`: BFS order, node 0 from the root's children, or
+/// the root alone when it is a leaf. Children keep the binary order (lower primitives
+/// first), so the form is a function of the tree alone. A leaf lane takes its binary
+/// leaf's link (a triangle range, or a treelet in the top tree); with `leaf_triangles` > 1
+/// a subtree of at most that many triangles becomes one leaf over its range.
+inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uint32_t node_count,
+                              std::uint32_t leaf_triangles, std::vector<WideNode>& out) {
   const std::size_t base = out.size();
   // Each binary node's triangle range, children before parents (BFS order reversed).
-  std::vector<std::uint32_t> first(v.node_count), count(v.node_count);
-  for (std::uint32_t j = v.node_count; j-- > 0;) {
-    const NodeLink link = v.links[j];
+  std::vector<std::uint32_t> first(node_count), count(node_count);
+  for (std::uint32_t j = node_count; j-- > 0;) {
+    const NodeLink link = links[j];
     first[j] = link.is_inner() ? first[link.index] : link.index;
     count[j] = link.is_inner() ? count[link.index] + count[link.index + 1] : link.count;
   }
-  auto opens = [&](std::uint32_t j) { return v.links[j].is_inner() && count[j] > leaf_triangles; };
+  auto opens = [&](std::uint32_t j) { return links[j].is_inner() && (leaf_triangles <= 1 || count[j] > leaf_triangles); };
   std::vector<std::uint32_t> sources{0};  // binary node whose children start wide node i
   for (std::size_t i = 0; i < sources.size(); ++i) {
     const std::uint32_t b = sources[i];
     std::uint32_t lanes[wide_lanes];
     std::uint32_t used = 0;
     if (opens(b)) {
-      lanes[used++] = v.links[b].index;
-      lanes[used++] = v.links[b].index + 1;
+      lanes[used++] = links[b].index;
+      lanes[used++] = links[b].index + 1;
     } else {
       lanes[used++] = b;
     }
@@ -138,11 +140,11 @@ inline void widen_treelet(const TreeletView& v, std::uint32_t leaf_triangles, st
       double most = -1.0;
       for (std::uint32_t l = 0; l < used; ++l) {
         if (!opens(lanes[l])) continue;
-        const double a = half_area(v.boxes[lanes[l]]);
+        const double a = half_area(boxes[lanes[l]]);
         if (a > most) most = a, open = l;
       }
       if (open == wide_lanes) break;
-      const std::uint32_t left = v.links[lanes[open]].index;
+      const std::uint32_t left = links[lanes[open]].index;
       for (std::uint32_t l = used; l > open + 1; --l) lanes[l] = lanes[l - 1];
       lanes[open] = left;
       lanes[open + 1] = left + 1;
@@ -151,7 +153,7 @@ inline void widen_treelet(const TreeletView& v, std::uint32_t leaf_triangles, st
     WideNode n;
     for (std::uint32_t l = 0; l < wide_lanes; ++l) {
       const bool live = l < used;
-      const Aabb box = live ? v.boxes[lanes[l]] : Aabb::empty();
+      const Aabb box = live ? boxes[lanes[l]] : Aabb::empty();
       const float lo[3] = {box.lo.x, box.lo.y, box.lo.z}, hi[3] = {box.hi.x, box.hi.y, box.hi.z};
       for (int a = 0; a < 3; ++a) {
         n.side[0][a][l] = lo[a];
@@ -164,6 +166,9 @@ inline void widen_treelet(const TreeletView& v, std::uint32_t leaf_triangles, st
         n.child[l] = std::uint32_t(sources.size());
         n.count[l] = 0;
         sources.push_back(lanes[l]);
+      } else if (!links[lanes[l]].is_inner()) {
+        n.child[l] = links[lanes[l]].index;
+        n.count[l] = links[lanes[l]].count;
       } else {
         n.child[l] = first[lanes[l]];
         n.count[l] = count[lanes[l]];
@@ -191,15 +196,16 @@ struct WidenConfig {
 inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
   WideHlbvh w;
   w.primitive_count = h.primitive_count;
-  w.top_boxes = h.top_boxes;
-  w.top_links = h.top_links;
+  if (!h.top_links.empty())
+    detail::widen_binary_tree(h.top_boxes.data(), h.top_links.data(), std::uint32_t(h.top_links.size()), 1, w.top_nodes);
   w.triangle_ids = h.triangle_ids;
   w.treelets.resize(h.treelets.size());
   std::vector<std::vector<WideNode>> nodes(h.treelets.size());
   std::uint64_t words = 0;
   for (std::size_t k = 0; k < h.treelets.size(); ++k) {
     const TreeletSegment& s = h.treelets[k];
-    detail::widen_treelet(h.treelet(k), config.leaf_triangles, nodes[k]);
+    const TreeletView v = h.treelet(k);
+    detail::widen_binary_tree(v.boxes, v.links, v.node_count, config.leaf_triangles, nodes[k]);
     WideTreeletSegment& ws = w.treelets[k];
     ws.offset = words;
     ws.first_primitive = s.first_primitive;
@@ -226,19 +232,38 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
 /// Stack entries the wide walk keeps a ray (three pushed a level at most).
 inline constexpr std::uint32_t max_wide_stack = 192;
 
-/// Stack entries a ray's walk of wide treelet `v` may need: three a level.
-inline std::uint32_t treelet_stack_entries(const WideTreeletView& v) {
-  std::vector<std::uint32_t> depth(v.node_count, 0);
+/// Deepest node of a BFS-ordered wide tree of `count` nodes, in edges from node 0.
+inline std::uint32_t wide_tree_depth(const WideNode* nodes, std::uint32_t count) {
+  std::vector<std::uint32_t> depth(count, 0);
   std::uint32_t deepest = 0;
-  for (std::uint32_t i = 0; i < v.node_count; ++i) {  // BFS order: parents first
+  for (std::uint32_t i = 0; i < count; ++i) {  // BFS order: parents first
     deepest = depth[i] > deepest ? depth[i] : deepest;
     for (std::uint32_t l = 0; l < wide_lanes; ++l)
-      if (v.nodes[i].count[l] == 0 && v.nodes[i].child[l] < v.node_count) depth[v.nodes[i].child[l]] = depth[i] + 1;
+      if (nodes[i].count[l] == 0 && nodes[i].child[l] < count) depth[nodes[i].child[l]] = depth[i] + 1;
   }
-  return 3 * (deepest + 1);
+  return deepest;
+}
+
+/// Stack entries a ray's walk of wide treelet `v` may need: three a level.
+inline std::uint32_t treelet_stack_entries(const WideTreeletView& v) {
+  return 3 * (wide_tree_depth(v.nodes, v.node_count) + 1);
 }
 /// The wide walk's stack capacity.
 inline constexpr std::uint32_t treelet_stack_capacity(const WideTreeletView&) { return max_wide_stack; }
+
+/// The depth of `h`'s wide top tree and the stacks its walks need: three top-stack
+/// entries a level, plus the large root a suspending ray pushes back.
+inline HlbvhDepths hlbvh_depths(const WideHlbvh& h) {
+  HlbvhDepths d;
+  d.top = wide_tree_depth(h.top_nodes.data(), std::uint32_t(h.top_nodes.size()));
+  d.top_stack = 3 * (d.top + 1) + 1;
+  d.treelet_stack_capacity = max_wide_stack;
+  for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+    const std::uint32_t t = treelet_stack_entries(h.treelet(k));
+    d.treelet_stack = t > d.treelet_stack ? t : d.treelet_stack;
+  }
+  return d;
+}
 
 /// The per-ray values of the wide box test.
 struct WideBoxRay {
@@ -377,5 +402,118 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uin
     }
   }
 }
+
+/// A top-stack entry of the wide top walk: lane `lane` of top node `node` (the child
+/// there), or `wide_top_root` for node 0 itself.
+OOC_HD OOC_FORCE_INLINE std::uint32_t wide_top_entry(std::uint32_t node, std::uint32_t lane) {
+  return node * wide_lanes + lane;
+}
+/// The top-stack entry of the root (node 0, whose lanes are tested when it is visited).
+inline constexpr std::uint32_t wide_top_root = 0xFFFFFFFFu;
+
+/// `traverse_top` over a wide top tree: continues a ray from its top stack (entries
+/// `wide_top_entry`, entry distances in `stack_t`, `untested_entry` for the root and for
+/// entries reloaded from device memory, whose lane is tested when popped) until the
+/// stack is empty (true) or the ray suspends (false), with `resolve` and `deferred` as
+/// there. A lane that is a large root walks its treelet, passes over it, or suspends on it.
+template <TriangleTest Test, class View, class Resolve>
+OOC_HD OOC_FORCE_INLINE bool traverse_top_wide(const WideNode* nodes, std::uint32_t* stack, float* stack_t,
+                                               std::uint32_t& sp, const RayPrecomputed& r, float tmin, Hit& best,
+                                               DeferredTreelets& deferred, Resolve&& resolve) {
+  const WideBoxRay wr = make_wide_box_ray(r.box);
+  auto suspend = [&]() {
+    for (std::uint32_t j = deferred.count; j-- > 0;) {
+      OOC_ASSERT(sp < max_traversal_stack);
+      stack[sp] = deferred.nodes[j];
+      stack_t[sp] = untested_entry;
+      ++sp;
+    }
+    deferred.count = 0;
+    return false;
+  };
+  for (;;) {
+    // Pop an entry that may still hold a closer hit; test its lane if nobody did.
+    std::uint32_t entry, child, count;
+    for (;;) {
+      if (sp == 0) return deferred.count == 0 ? true : suspend();
+      --sp;
+      const float t = stack_t[sp];
+      if (t > cull_distance(best.t)) continue;
+      entry = stack[sp];
+      if (entry == wide_top_root) {
+        child = 0;
+        count = 0;
+        break;
+      }
+      const WideNode& parent = nodes[entry / wide_lanes];
+      const std::uint32_t lane = entry % wide_lanes;
+      if (t == untested_entry) {
+        float tn[wide_lanes];
+        if (((intersect_wide(wr, parent, tmin, cull_distance(best.t), tn) >> lane) & 1u) == 0) continue;
+      }
+      child = parent.child[lane];
+      count = parent.count[lane];
+      break;
+    }
+    // Descend through inner nodes, nearest lane first, until a large root or no lane.
+    while (count == 0) {
+      const WideNode& n = nodes[child];
+      float tn[wide_lanes];
+      std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn);
+      if (hits == 0) break;
+      std::uint32_t order[wide_lanes];
+      std::uint32_t met = 0;
+      for (; hits != 0; hits &= hits - 1) {
+        const std::uint32_t l = std::uint32_t(__builtin_ctz(hits));
+        std::uint32_t j = met++;
+        for (; j > 0 && tn[order[j - 1]] > tn[l]; --j) order[j] = order[j - 1];
+        order[j] = l;
+      }
+      for (std::uint32_t j = met; j-- > 1;) {
+        OOC_ASSERT(sp < max_traversal_stack);
+        stack[sp] = wide_top_entry(child, order[j]);
+        stack_t[sp] = tn[order[j]];
+        ++sp;
+      }
+      entry = wide_top_entry(child, order[0]);
+      count = n.count[order[0]];
+      child = n.child[order[0]];
+    }
+    if (count != hlbvh_treelet_link) continue;  // no lane met: pop
+    // A large root: walk its treelet if at hand, else pass over it or suspend on it.
+    View view;
+    std::uint32_t first = 0;
+    if (!resolve(child, view, first)) {
+      if (deferred.count < deferred.capacity) {
+        deferred.nodes[deferred.count++] = entry;
+        continue;
+      }
+      OOC_ASSERT(sp < max_traversal_stack);
+      stack[sp] = entry;
+      stack_t[sp] = untested_entry;
+      ++sp;
+      return suspend();
+    }
+    traverse_treelet<Test>(view, first, r, tmin, best);
+  }
+}
+
+/// The wide top tree as the top walk reads it: a POD passed by value to kernels.
+struct WideTopView {
+  const WideNode* nodes;  ///< Top nodes.
+  /// The entry that starts a ray's top stack.
+  static constexpr std::uint32_t root_entry = wide_top_root;
+  /// `traverse_top_wide` over this tree.
+  template <TriangleTest Test, class View, class Resolve>
+  OOC_HD OOC_FORCE_INLINE bool walk(std::uint32_t* stack, float* stack_t, std::uint32_t& sp, const RayPrecomputed& r,
+                                    float tmin, Hit& best, DeferredTreelets& deferred, Resolve&& resolve) const {
+    return traverse_top_wide<Test, View>(nodes, stack, stack_t, sp, r, tmin, best, deferred, resolve);
+  }
+};
+
+/// The host view of `h`'s top tree.
+inline WideTopView top_view(const WideHlbvh& h) { return WideTopView{h.top_nodes.data()}; }
+/// True when `h` has no top node (no triangles).
+inline bool top_is_empty(const WideHlbvh& h) { return h.top_nodes.empty(); }
 
 }  // namespace ooc
