@@ -187,6 +187,42 @@ TEST_CASE("arena: uploads and downloads copy and count every byte and transfer")
   arena.free(span);
 }
 
+TEST_CASE("arena: a batch of uploads copies every region and counts each as a transfer, on 1 and 2 workers") {
+  for (int threads : {1, 2}) {
+    CAPTURE(threads);
+    auto device = ooc_test::make_device(threads);
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 1 << 20);
+    std::vector<std::uint32_t> host(20000);
+    for (std::size_t i = 0; i < host.size(); ++i) host[i] = std::uint32_t(i * 2654435761u);
+    auto span = arena.allocate<std::uint32_t>(host.size(), "data");
+    // Regions of unequal sizes, to scattered places, one empty (no transfer).
+    std::vector<ooc::HostToDeviceCopy> copies;
+    std::uint64_t at = 0, bytes = 0, transfers = 0;
+    for (std::uint64_t n : {7000u, 1u, 0u, 5000u, 333u, 7666u}) {
+      copies.push_back(ooc::HostToDeviceCopy{span.data + (host.size() - at - n), host.data() + at, 4 * n});
+      at += n;
+      bytes += 4 * n;
+      transfers += n > 0 ? 1 : 0;
+    }
+    arena.upload_batch(copies.data(), copies.size(), "batch");
+    std::vector<std::uint32_t> back(host.size());
+    arena.download(back.data(), span, "down");
+    bool same = true;
+    at = 0;
+    for (const ooc::HostToDeviceCopy& c : copies) {
+      const std::uint64_t n = c.bytes / 4;
+      same = same && std::equal(host.begin() + at, host.begin() + at + n, back.begin() + (host.size() - at - n));
+      at += n;
+    }
+    CHECK(same);
+    CHECK(arena.traffic().label("batch").to_device.bytes == bytes);
+    CHECK(arena.traffic().label("batch").to_device.transfers == transfers);
+    CHECK(device.copy_counts().to_device_bytes == bytes);
+    CHECK(device.copy_counts().to_device_transfers == transfers);
+    arena.free(span);
+  }
+}
+
 TEST_CASE("page table: host and device copies sync through the arena, counted") {
   auto device = ooc_test::make_device(1);
   ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 1 << 16);

@@ -11,6 +11,7 @@
 #include "ooc/device/device_radix_sort.hpp"
 #include "ooc/device/device_scan.hpp"
 #include "ooc/device/device_segmented_scan.hpp"
+#include "ooc/device/host_copy.hpp"
 #include "ooc/device/kernel.hpp"
 #include "ooc/device/large_pages.hpp"
 #include "ooc/device/operators.hpp"

@@ -29,6 +29,7 @@
 #include <vector>
 
 #include "ooc/config.hpp"
+#include "ooc/device/host_copy.hpp"
 #include "ooc/device/kernel.hpp"
 #include "ooc/device/large_pages.hpp"
 
@@ -386,6 +387,24 @@ class CpuSimtDevice {
     copy(device_dst, host_src, bytes);
     copies_.to_device_bytes += bytes;
     copies_.to_device_transfers += 1;
+  }
+  /// Copies every region of `copies[0, n)` from host to device memory, `n` transfers
+  /// (destinations must not overlap). The copies are independent, so they are spread over
+  /// the workers (a CUDA back end issues them on a stream and waits once): the segment
+  /// table serves a round's treelets, tens of copies under the 4 MiB from which one copy
+  /// is split, with one call.
+  void copy_to_device_batch(const HostToDeviceCopy* copies, std::size_t n) {
+    std::size_t bytes = 0;
+    for (std::size_t i = 0; i < n; ++i) bytes += copies[i].bytes;
+    if (n == 1 || worker_threads() < 2) {
+      for (std::size_t i = 0; i < n; ++i) copy(copies[i].device_dst, copies[i].host_src, copies[i].bytes);
+    } else {
+#pragma omp parallel for num_threads(worker_threads()) schedule(dynamic, 1)
+      for (std::int64_t i = 0; i < std::int64_t(n); ++i)
+        std::memcpy(copies[i].device_dst, copies[i].host_src, copies[i].bytes);
+    }
+    for (std::size_t i = 0; i < n; ++i) copies_.to_device_transfers += copies[i].bytes > 0 ? 1 : 0;
+    copies_.to_device_bytes += bytes;
   }
   /// Copies `bytes` from device memory to host memory.
   void copy_to_host(void* host_dst, const void* device_src, std::size_t bytes) {

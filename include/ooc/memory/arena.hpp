@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "ooc/config.hpp"
+#include "ooc/device/host_copy.hpp"
 #include "ooc/memory/size.hpp"
 #include "ooc/memory/traffic.hpp"
 
@@ -217,6 +218,13 @@ class DeviceArena {
     if (count == 0) return;
     device_.copy_to_device(dst.data + offset, host_src, std::size_t(count * sizeof(T)));
     traffic_.record(Direction::host_to_device, label, count * sizeof(T));
+  }
+  /// Copies every region of `copies[0, n)` to the device in one batch (`Device::copy_to_device_batch`:
+  /// spread over the device's copy engines or workers), each counted under `label`.
+  void upload_batch(const HostToDeviceCopy* copies, std::size_t n, const char* label) {
+    device_.copy_to_device_batch(copies, n);
+    for (std::size_t i = 0; i < n; ++i)
+      if (copies[i].bytes > 0) traffic_.record(Direction::host_to_device, label, copies[i].bytes);
   }
   /// Copies a whole host array of `dst.size` elements to `dst`.
   template <class T>

@@ -14,7 +14,8 @@
 /// least budget. The segment descriptors (32 bytes a treelet) stay on the device for the
 /// whole render.
 ///
-/// Serving policy (`serve`, between rounds): the device table is copied to the host; the
+/// Serving policy (`serve`, between rounds; the round's segments go up as one batch of
+/// copies, `DeviceArena::upload_batch`): the device table is copied to the host; the
 /// requested treelets are served in ascending treelet id (`ServeOrder::ascending_id`, the
 /// default) or most waiting rays first (`most_requested`: the kernel also counts the rays
 /// suspended on each treelet). Each goes where a hand points in the pool, the hand moving
@@ -202,6 +203,7 @@ class SegmentTable {
         out.bytes += place(k);
         ++out.served;
       }
+    upload_placed();
     if (out.served > 0) table_.upload("trace.segment_table");
     return out;
   }
@@ -236,6 +238,7 @@ class SegmentTable {
       out.bytes += bytes;
       ++out.served;
     }
+    upload_placed();
     if (out.requests > 0) table_.upload("trace.segment_table");
     return out;
   }
@@ -248,9 +251,9 @@ class SegmentTable {
     std::uint64_t round;    ///< `round_` when it was placed.
   };
 
-  /// Uploads treelet k at the hand (back to the pool's start when it would not fit before
-  /// the end), evicting the segments it overlaps; returns its bytes, or 0 (and changes
-  /// nothing) when one of those was placed this round.
+  /// Places treelet k at the hand (back to the pool's start when it would not fit before
+  /// the end), evicting the segments it overlaps, and queues its upload (`upload_placed`);
+  /// returns its bytes, or 0 (and changes nothing) when one of those was placed this round.
   std::uint64_t place(std::uint64_t k) {
     const Segment& s = h_.treelets[k];
     const std::uint64_t need = units(s);
@@ -270,9 +273,17 @@ class SegmentTable {
     resident_.erase(first, last);
     resident_.emplace(at, Resident{k, need, round_});
     hand_ = at + need;
-    arena_.upload(pool_, at * stride_words, h_.segments.data() + s.offset, s.words(), "trace.segment");
+    OOC_ASSERT((at + need) * stride_words <= pool_.size);
+    placed_.push_back(HostToDeviceCopy{pool_.data + at * stride_words, h_.segments.data() + s.offset, s.bytes()});
     table_.entries()[k] = page_entry::resident(std::uint32_t(at));
     return s.bytes();
+  }
+  /// Uploads the segments placed since the last call, one batch: a round never places two
+  /// segments on the same units, so the copies are independent.
+  void upload_placed() {
+    if (placed_.empty()) return;
+    arena_.upload_batch(placed_.data(), placed_.size(), "trace.segment");
+    placed_.clear();
   }
 
   /// Zeroes the device's waiting counts (a fill kernel: no bus traffic).
@@ -292,6 +303,7 @@ class SegmentTable {
   DeviceSpan<std::uint32_t> waiting_{};
   std::vector<std::uint32_t> waiting_host_;
   std::map<std::uint64_t, Resident> resident_;  ///< By first unit.
+  std::vector<HostToDeviceCopy> placed_;         ///< Uploads of this serve's placements.
   std::uint64_t hand_ = 0;                       ///< The unit the next segment goes to.
   std::uint64_t round_ = 0;                      ///< Serving rounds so far.
 };
