@@ -140,6 +140,24 @@ void check_top(const ooc::Hlbvh& h, const ooc::WideHlbvh& w) {
   CHECK(treelets_once == h.treelets.size());
 }
 
+/// Rays whose wide and binary hits are the same bits, and rays the binary walk hits.
+struct Agreement {
+  std::uint64_t same = 0;
+  std::uint64_t hits = 0;
+};
+Agreement compare_walks(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, const std::vector<Ray>& rays,
+                        ooc::TriangleTest test) {
+  const ooc::HlbvhInCore binary(h, test);
+  const ooc::HlbvhInCore wide(w, test);
+  Agreement a;
+  for (const Ray& r : rays) {
+    const Hit x = binary.trace(r), y = wide.trace(r);
+    a.same += ooc_test::same_hit(x, y) ? 1 : 0;
+    a.hits += x.hit() ? 1 : 0;
+  }
+  return a;
+}
+
 }  // namespace
 
 TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in one leaf, over the same geometry") {
@@ -255,16 +273,9 @@ TEST_CASE("wide: the wide walk gives the binary walk's hits bit for bit") {
       const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
       std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 5000, 11 + leaf);
       for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
-        const ooc::HlbvhInCore binary(h, test);
-        const ooc::HlbvhInCore wide(w, test);
-        std::uint64_t same = 0, hits = 0;
-        for (const Ray& r : rays) {
-          const Hit a = binary.trace(r), b = wide.trace(r);
-          same += ooc_test::same_hit(a, b) ? 1 : 0;
-          hits += a.hit() ? 1 : 0;
-        }
-        CHECK(same == rays.size());
-        CHECK(hits > rays.size() / 4);
+        const Agreement a = compare_walks(h, w, rays, test);
+        CHECK(a.same == rays.size());
+        CHECK(a.hits > rays.size() / 4);
       }
     }
   }
@@ -283,14 +294,7 @@ TEST_CASE("wide: the wide walk gives the binary walk's hits bit for bit") {
       (axis == 0 ? d.x : axis == 1 ? d.y : d.z) = sign;
       for (const ooc::Vec3f& v : m.vertices) rays.push_back(Ray{v, 0.0f, d, 1e30f});
     }
-  const ooc::HlbvhInCore binary(h);
-  const ooc::HlbvhInCore wide(w);
-  std::uint64_t same = 0, misses = 0;
-  for (const Ray& r : rays) {
-    const Hit a = binary.trace(r), b = wide.trace(r);
-    same += ooc_test::same_hit(a, b) ? 1 : 0;
-    misses += b.hit() ? 0 : 1;
-  }
-  CHECK(same == rays.size());
-  CHECK(misses < rays.size() / 2);
+  const Agreement a = compare_walks(h, w, rays, ooc::TriangleTest::watertight);
+  CHECK(a.same == rays.size());
+  CHECK(a.hits > rays.size() / 2);
 }

@@ -226,6 +226,21 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const TreeletView& v, std::uint32_
   }
 }
 
+/// Suspends a ray: the large roots it passed over go back on its top stack, untested, the
+/// first met on top (nearest along the ray's path so far, so popped first next round).
+/// Returns false (the ray is not done).
+OOC_HD OOC_FORCE_INLINE bool suspend_ray(DeferredTreelets& deferred, std::uint32_t* stack, float* stack_t,
+                                         std::uint32_t& sp) {
+  for (std::uint32_t j = deferred.count; j-- > 0;) {
+    OOC_ASSERT(sp < max_traversal_stack);
+    stack[sp] = deferred.nodes[j];
+    stack_t[sp] = untested_entry;
+    ++sp;
+  }
+  deferred.count = 0;
+  return false;
+}
+
 /// Continues the top traversal of a ray from its stack (`stack[0, sp)`, entry distances in
 /// `stack_t`) until the stack is empty (returns true: the ray is done) or it suspends
 /// (returns false: the large roots whose treelets were not at hand are back on the stack,
@@ -237,18 +252,7 @@ template <TriangleTest Test, class View = TreeletView, class Resolve>
 OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* links, std::uint32_t* stack,
                                           float* stack_t, std::uint32_t& sp, const RayPrecomputed& r, float tmin,
                                           Hit& best, DeferredTreelets& deferred, Resolve&& resolve) {
-  // Suspends the ray: the passed-over large roots go back on its stack, the first met on
-  // top (nearest along the ray's path so far, so popped first next round).
-  auto suspend = [&]() {
-    for (std::uint32_t j = deferred.count; j-- > 0;) {
-      OOC_ASSERT(sp < max_traversal_stack);
-      stack[sp] = deferred.nodes[j];
-      stack_t[sp] = untested_entry;
-      ++sp;
-    }
-    deferred.count = 0;
-    return false;
-  };
+  auto suspend = [&]() { return suspend_ray(deferred, stack, stack_t, sp); };
   for (;;) {
     // Pop an entry that may still hold a closer hit; test its box if nobody did.
     std::uint32_t node;

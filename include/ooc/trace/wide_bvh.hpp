@@ -344,6 +344,20 @@ OOC_HD OOC_FORCE_INLINE std::uint32_t intersect_wide(const WideBoxRay& r, const 
 #endif
 }
 
+/// The lanes of `hits` nearest first into `order` (insertion by entry distance `tnear`,
+/// lane order among equals); returns how many.
+OOC_HD OOC_FORCE_INLINE std::uint32_t order_lanes(std::uint32_t hits, const float tnear[wide_lanes],
+                                                  std::uint32_t order[wide_lanes]) {
+  std::uint32_t met = 0;
+  for (; hits != 0; hits &= hits - 1) {
+    const std::uint32_t l = std::uint32_t(__builtin_ctz(hits));
+    std::uint32_t j = met++;
+    for (; j > 0 && tnear[order[j - 1]] > tnear[l]; --j) order[j] = order[j - 1];
+    order[j] = l;
+  }
+  return met;
+}
+
 /// Walks wide treelet `v` (whose first triangle is sorted position `first`) for the closest
 /// hit, as `traverse_treelet` walks a binary one: children met are visited nearest first,
 /// the others pushed with their entry distances and skipped on pop when a closer hit has
@@ -362,15 +376,8 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uin
       float tn[wide_lanes];
       std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn);
       if (hits != 0) {
-        // The lanes met, nearest first (insertion by entry distance; lane order among equals).
         std::uint32_t order[wide_lanes];
-        std::uint32_t met = 0;
-        for (; hits != 0; hits &= hits - 1) {
-          const std::uint32_t l = std::uint32_t(__builtin_ctz(hits));
-          std::uint32_t j = met++;
-          for (; j > 0 && tn[order[j - 1]] > tn[l]; --j) order[j] = order[j - 1];
-          order[j] = l;
-        }
+        const std::uint32_t met = order_lanes(hits, tn, order);
         for (std::uint32_t j = met; j-- > 1;) {
           OOC_ASSERT(sp < max_wide_stack);
           const std::uint32_t l = order[j];
@@ -421,16 +428,7 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top_wide(const WideNode* nodes, std::uint3
                                                std::uint32_t& sp, const RayPrecomputed& r, float tmin, Hit& best,
                                                DeferredTreelets& deferred, Resolve&& resolve) {
   const WideBoxRay wr = make_wide_box_ray(r.box);
-  auto suspend = [&]() {
-    for (std::uint32_t j = deferred.count; j-- > 0;) {
-      OOC_ASSERT(sp < max_traversal_stack);
-      stack[sp] = deferred.nodes[j];
-      stack_t[sp] = untested_entry;
-      ++sp;
-    }
-    deferred.count = 0;
-    return false;
-  };
+  auto suspend = [&]() { return suspend_ray(deferred, stack, stack_t, sp); };
   for (;;) {
     // Pop an entry that may still hold a closer hit; test its lane if nobody did.
     std::uint32_t entry, child, count;
@@ -462,13 +460,7 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top_wide(const WideNode* nodes, std::uint3
       std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn);
       if (hits == 0) break;
       std::uint32_t order[wide_lanes];
-      std::uint32_t met = 0;
-      for (; hits != 0; hits &= hits - 1) {
-        const std::uint32_t l = std::uint32_t(__builtin_ctz(hits));
-        std::uint32_t j = met++;
-        for (; j > 0 && tn[order[j - 1]] > tn[l]; --j) order[j] = order[j - 1];
-        order[j] = l;
-      }
+      const std::uint32_t met = order_lanes(hits, tn, order);
       for (std::uint32_t j = met; j-- > 1;) {
         OOC_ASSERT(sp < max_traversal_stack);
         stack[sp] = wide_top_entry(child, order[j]);
