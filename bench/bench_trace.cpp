@@ -25,8 +25,8 @@
 // Counters: rays/s (the Mrays/s figure), x_embree (this rate over Embree's on the same rays,
 // Embree timed again right before each run), rounds, segment uploads and bytes up per frame (one frame =
 // one call over all rays; treelets stay resident from frame to frame, as in a render),
-// resident device bytes, and for 1, 2, 9 and 10 `same_hits` (1: the hits are the bits of
-// the binary host walk's). Hierarchies (built once per process): scenes 0 and 1 the
+// resident device bytes, and for every ooc tracer but 9 `same_hits` (1: the hits are the
+// bits of tracer 9's, the binary host walk). Hierarchies (built once per process): scenes 0 and 1 the
 // reference tree (leaf size 1) in the HLBVH layout at the paper's large-root threshold
 // (16384), which is what the out-of-core build emits; scene 2 the out-of-core build's
 // SAH options (issue 8).
@@ -230,8 +230,8 @@ void BM_trace(benchmark::State& state) {
   } else {
     device_loop<ooc::WideHlbvh>(state, s.wide, tracer, rays, hits, start);
   }
-  if (tracer == 1 || tracer == 2 || tracer >= 9) {
-    // The wide and binary walks give the same bits (trace/wide_bvh.hpp).
+  if (tracer != 0 && tracer != 9) {
+    // Every ooc tracer's hits are the binary host walk's bits (trace/wide_bvh.hpp).
     const ooc::HlbvhInCore binary(s.hlbvh);
     bool same = true;
     for (std::size_t i = 0; i < rays.size() && same; ++i) {

@@ -556,12 +556,11 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
   ooc::DeviceArena<Device> arena(device, arena_bytes);
   // The in-core device tracer: a slot for every treelet, all preloaded; room beside the
   // slots for the top nodes and a batch of the rays (as bench_trace sizes it).
-  // (The tracer walks its own 4-wide copy of h's treelets: their bytes size the pool.)
-  auto tracer_arena_bytes = [](const ooc::Hlbvh& h) {
-    return ooc::HlbvhTracer<Device>::everything_bytes(ooc::widen_hlbvh(h)) + h.structure_bytes() / 8 +
-           (std::uint64_t(96) << 20);
+  // (The tracer walks the 4-wide form of h: its bytes size the pool.)
+  auto tracer_arena_bytes = [](const ooc::WideHlbvh& h) {
+    return ooc::HlbvhTracer<Device>::everything_bytes(h) + h.structure_bytes() / 8 + (std::uint64_t(96) << 20);
   };
-  const ooc::Hlbvh base_h = ooc::build_hlbvh(arena, s.scene, settings.front().build);
+  const ooc::WideHlbvh base_h = ooc::widen_hlbvh(ooc::build_hlbvh(arena, s.scene, settings.front().build));
   ooc::DeviceArena<Device> base_arena(device, tracer_arena_bytes(base_h));
   ooc::TracerConfig base_config;
   base_config.triangle_test = settings.front().test;
@@ -668,10 +667,11 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
       vo.tight_boxes = true;
       row.valid = ooc::validate_tree(tree, [&](std::uint64_t i) { return view.triangle_bounds(ids[i]); }, vo).ok() ? 1 : 0;
     }
-    ooc::DeviceArena<Device> trace_arena(device, tracer_arena_bytes(h));
+    const ooc::WideHlbvh wide = ooc::widen_hlbvh(h);
+    ooc::DeviceArena<Device> trace_arena(device, tracer_arena_bytes(wide));
     ooc::TracerConfig tc;
     tc.triangle_test = setting.test;
-    ooc::HlbvhTracer<Device> tracer(trace_arena, h, tc);
+    ooc::HlbvhTracer<Device> tracer(trace_arena, wide, tc);
     std::vector<ooc::Hit> hits;
     measure_trace(
         rays, hits, o.reps, [&](const ooc::Ray* r, ooc::Hit* hh, std::uint64_t k) { tracer.trace(r, hh, k); }, base,

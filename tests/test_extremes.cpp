@@ -209,21 +209,33 @@ ooc::Hlbvh checked_build(const ooc::Scene& scene, std::uint32_t leaf = 1) {
 // ---------------------------------------------------------------------------------------
 // Trace
 
-/// Closest hits of `rays` through the out-of-core tracer, with a quarter of the treelet
-/// bytes as its pool (at least the least budget), so that treelets come and go.
-std::vector<Hit> trace_ooc(const ooc::Hlbvh& h, const std::vector<Ray>& rays) {
+/// Closest hits of `rays` through the out-of-core tracer of `h`'s layout, with a quarter
+/// of the treelet bytes as its pool (at least the least budget), so that treelets come
+/// and go.
+template <class Hierarchy>
+std::vector<Hit> trace_ooc_layout(const Hierarchy& h, const std::vector<Ray>& rays) {
   Device device = ooc_test::make_device();
   ooc::DeviceArena<Device> arena(device, 64ull << 20);
   ooc::TracerConfig config;
-  const ooc::WideHlbvh wide = ooc::widen_hlbvh(h);  // the tracer's default layout
-  const std::uint64_t least = ooc::SegmentTable<Device, ooc::WideHlbvh>::min_budget_bytes(wide);
-  config.segment_budget_bytes = std::max<std::uint64_t>(4 * wide.segments.size() / 4, least);
-  ooc::HlbvhTracer<Device> tracer(arena, wide, config);
+  const std::uint64_t least = ooc::SegmentTable<Device, Hierarchy>::min_budget_bytes(h);
+  config.segment_budget_bytes = std::max<std::uint64_t>(4 * h.segments.size() / 4, least);
+  ooc::HlbvhTracer<Device, Hierarchy> tracer(arena, h, config);
   std::vector<Hit> hits(rays.size());
   ooc::TraceStats stats;
   tracer.trace(rays.data(), hits.data(), rays.size(), &stats);
   if (h.treelets.size() > 4) CHECK(stats.rounds > stats.batches);  // out of core indeed
   return hits;
+}
+
+/// `trace_ooc_layout` on the tracer's 4-wide form of `h`, checked against the same on the
+/// build's binary form (the same bits).
+std::vector<Hit> trace_ooc(const ooc::Hlbvh& h, const std::vector<Ray>& rays) {
+  const std::vector<Hit> wide = trace_ooc_layout(ooc::widen_hlbvh(h), rays);
+  const std::vector<Hit> binary = trace_ooc_layout(h, rays);
+  std::size_t same = 0;
+  for (std::size_t i = 0; i < rays.size(); ++i) same += ooc_test::same_hit(wide[i], binary[i]) ? 1 : 0;
+  CHECK(same == rays.size());
+  return wide;
 }
 
 /// The ray against triangle `tri` in double (Möller–Trumbore; float inputs, so no

@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <cstring>
 #include <random>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -27,6 +28,15 @@ namespace {
 
 using ooc::Hit;
 using ooc::Ray;
+
+/// True when every node's `live_lanes` names exactly its lanes of another count than
+/// `wide_empty_lane`.
+bool n_live_lanes_match(const ooc::WideTreeletView& v) {
+  for (std::uint32_t i = 0; i < v.node_count; ++i)
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l)
+      if ((((v.nodes[i].live_lanes() >> l) & 1u) != 0) != (v.nodes[i].count[l] != ooc::wide_empty_lane)) return false;
+  return true;
+}
 
 /// Checks wide treelet k of `w` against binary treelet k of `h` (leaves of at most
 /// `largest_leaf` triangles); counts its leaf lanes.
@@ -48,6 +58,11 @@ void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, 
   // triangle covered once, each box enclosing its subtree's corners.
   std::vector<int> named(v.node_count, 0), covered(v.triangle_count, 0);
   named[0] = 1;
+  // Every live lane's box is one of the binary nodes' boxes, bit for bit.
+  std::set<std::string> binary_boxes;
+  for (std::uint32_t j = 0; j < b.node_count; ++j)
+    binary_boxes.insert(std::string(reinterpret_cast<const char*>(&b.boxes[j]), sizeof(ooc::Aabb)));
+  std::uint64_t foreign_box = 0;
   std::uint64_t bad_order = 0, bad_empty = 0, bad_box = 0, few_lanes = 0;
   // Corners under each node (a post-order pass over BFS order: children after parents).
   std::vector<ooc::Aabb> under(v.node_count, ooc::Aabb::empty());
@@ -59,14 +74,14 @@ void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, 
     const ooc::WideNode& n = v.nodes[i];
     std::uint32_t live = 0;
     for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
-      const ooc::Aabb box{{n.side[0][0][l], n.side[0][1][l], n.side[0][2][l]},
-                          {n.side[1][0][l], n.side[1][1][l], n.side[1][2][l]}};
+      const ooc::Aabb box = n.box(l);
       if (n.count[l] == ooc::wide_empty_lane) {
         const ooc::Aabb e = ooc::Aabb::empty();
         bad_empty += std::memcmp(&box, &e, sizeof box) != 0 ? 1 : 0;
         continue;
       }
       bad_order += l != live ? 1 : 0;  // a live lane after an empty one
+      foreign_box += binary_boxes.count(std::string(reinterpret_cast<const char*>(&box), sizeof box)) ? 0 : 1;
       ++live;
       ooc::Aabb content = ooc::Aabb::empty();
       if (n.count[l] == 0) {
@@ -93,6 +108,8 @@ void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, 
   }
   CHECK(bad_order == 0);
   CHECK(bad_empty == 0);
+  CHECK(n_live_lanes_match(v));
+  CHECK(foreign_box == 0);
   CHECK(bad_box == 0);
   CHECK(few_lanes == 0);
   std::uint64_t named_once = 0, covered_once = 0;
@@ -115,8 +132,7 @@ void check_top(const ooc::Hlbvh& h, const ooc::WideHlbvh& w) {
     const ooc::WideNode& n = w.top_nodes[i];
     for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
       if (n.count[l] == ooc::wide_empty_lane) continue;
-      const ooc::Aabb box{{n.side[0][0][l], n.side[0][1][l], n.side[0][2][l]},
-                          {n.side[1][0][l], n.side[1][1][l], n.side[1][2][l]}};
+      const ooc::Aabb box = n.box(l);
       if (n.count[l] == ooc::hlbvh_treelet_link) {
         REQUIRE(n.child[l] < h.treelets.size());
         ++treelets[n.child[l]];
@@ -217,7 +233,7 @@ TEST_CASE("wide: the four-lane box test gives the scalar slab test's bits lane b
     ray.tmax = (trial % 5 == 0) ? 2.0f : inf;
     const ooc::BoxRay r = ooc::make_box_ray(ray);
     const ooc::WideBoxRay wr = ooc::make_wide_box_ray(r);
-    ooc::WideNode n;
+    ooc::WideNode n{};
     ooc::Aabb boxes[ooc::wide_lanes];
     for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
       ooc::Aabb& b = boxes[l];
@@ -233,11 +249,7 @@ TEST_CASE("wide: the four-lane box test gives the scalar slab test's bits lane b
         }
         b = ooc::Aabb{{p[0], p[1], p[2]}, {q[0], q[1], q[2]}};
       }
-      const float lo[3] = {b.lo.x, b.lo.y, b.lo.z}, hi[3] = {b.hi.x, b.hi.y, b.hi.z};
-      for (int a = 0; a < 3; ++a) {
-        n.side[0][a][l] = lo[a];
-        n.side[1][a][l] = hi[a];
-      }
+      n.set_box(l, b);
     }
     float tn[ooc::wide_lanes], ts[ooc::wide_lanes];
     const std::uint32_t mask = ooc::intersect_wide(wr, n, ray.tmin, ray.tmax, tn);
@@ -297,4 +309,31 @@ TEST_CASE("wide: the wide walk gives the binary walk's hits bit for bit") {
   const Agreement a = compare_walks(h, w, rays, ooc::TriangleTest::watertight);
   CHECK(a.same == rays.size());
   CHECK(a.hits > rays.size() / 2);
+}
+
+TEST_CASE("wide: rays with NaN or infinite components miss, as in the binary walk, without touching unused lanes") {
+  // Nodes of two and three children are common at the bottom of the collapse; such a ray
+  // makes every slab NaN, the slab test ignores NaN, and only `live_lanes` keeps the walk
+  // off the unused lanes.
+  const ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj");
+  const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), 1024);
+  const ooc::WideHlbvh w = ooc::widen_hlbvh(h);
+  std::uint64_t partial = 0;
+  for (std::size_t k = 0; k < w.treelets.size(); ++k) {
+    const ooc::WideTreeletView v = w.treelet(k);
+    for (std::uint32_t i = 0; i < v.node_count; ++i) partial += v.nodes[i].live_lanes() != 0xFu ? 1 : 0;
+  }
+  REQUIRE(partial > 0);
+  const float nan = __builtin_nanf(""), inf = __builtin_huge_valf();
+  const ooc::Vec3f c = loaded.scene.bounds().lo;
+  const std::vector<Ray> rays = {Ray{{nan, c.y, c.z}, 0.0f, {1.0f, 0.0f, 0.0f}, inf},
+                                 Ray{{c.x, c.y, c.z}, 0.0f, {nan, 1.0f, 0.0f}, inf},
+                                 Ray{{c.x, c.y, c.z}, 0.0f, {inf, inf, inf}, inf},
+                                 Ray{{c.x, c.y, c.z}, 0.0f, {-inf, inf, -inf}, inf},
+                                 Ray{{c.x, c.y, c.z}, 0.0f, {1.0f, 1.0f, 1.0f}, nan},
+                                 Ray{{c.x, c.y, c.z}, nan, {1.0f, 1.0f, 1.0f}, inf}};
+  const Agreement a = compare_walks(h, w, rays, ooc::TriangleTest::watertight);
+  CHECK(a.same == rays.size());
+  const Agreement f = compare_walks(h, w, rays, ooc::TriangleTest::fast);
+  CHECK(f.same == rays.size());
 }

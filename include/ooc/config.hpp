@@ -92,6 +92,15 @@ OOC_HD inline std::uint32_t count_leading_zeros64(std::uint64_t x) {
 #endif
 }
 
+/// Trailing zero bits of a nonzero 32-bit word (the lowest set lane of a mask).
+OOC_HD inline std::uint32_t count_trailing_zeros32(std::uint32_t x) {
+#if defined(__CUDA_ARCH__)
+  return std::uint32_t(__ffs(static_cast<int>(x)) - 1);
+#else
+  return std::uint32_t(__builtin_ctz(x));
+#endif
+}
+
 /// The library version as a single number, major * 10000 + minor * 100 + patch.
 inline constexpr int version = OOC_VERSION_MAJOR * 10000 + OOC_VERSION_MINOR * 100 + OOC_VERSION_PATCH;
 

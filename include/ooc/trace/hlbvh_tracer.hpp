@@ -174,6 +174,8 @@ class HlbvhTracer {
   /// names the least), ArenaOverflow, or std::length_error (a hierarchy too deep).
   HlbvhTracer(DeviceArena<Device>& arena, const Hierarchy& h, TracerConfig config = {})
       : HlbvhTracer(arena, nullptr, &h, config) {}
+  /// A temporary hierarchy would not outlive the tracer.
+  HlbvhTracer(DeviceArena<Device>& arena, const Hierarchy&& h, TracerConfig config = {}) = delete;
   /// A wide tracer over the build's layout: widens `h` into a copy it owns (host memory:
   /// `structure_bytes()` of the copy, held for the tracer's life; a caller that no longer
   /// needs `h` can widen it with `widen_hlbvh` and drop it instead).

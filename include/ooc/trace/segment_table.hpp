@@ -46,6 +46,7 @@
 #include "ooc/memory/fill_kernels.hpp"
 #include "ooc/memory/page_table.hpp"
 #include "ooc/memory/size.hpp"
+#include "ooc/trace/wide_bvh.hpp"
 
 namespace ooc {
 
@@ -100,9 +101,9 @@ struct SegmentServe {
 };
 
 /// The segment table of one hierarchy on one arena: descriptors, table and segment pool.
-/// `Hierarchy` is an `Hlbvh` or a `WideHlbvh` (its `Segment` descriptors, `treelets`,
-/// `segments` words).
-template <class Device, class Hierarchy = Hlbvh>
+/// `Hierarchy` is a `WideHlbvh` (the tracer's default) or an `Hlbvh` (its `Segment`
+/// descriptors, `treelets`, `segments` words).
+template <class Device, class Hierarchy = WideHlbvh>
 class SegmentTable {
  public:
   using Segment = typename Hierarchy::Segment;  ///< A treelet's descriptor.

@@ -107,7 +107,7 @@ inline void check_stack_depths(const HlbvhDepths& d, std::uint32_t deferred = 0)
 /// (requests raised), to go back on its top stack when it suspends. Capacity 0: the ray
 /// suspends at the first one (§6 as the paper gives it).
 struct DeferredTreelets {
-  std::uint32_t* nodes = nullptr;  ///< `capacity` entries: top-node indices of the large roots.
+  std::uint32_t* nodes = nullptr;  ///< `capacity` entries: the large roots' top-stack entries (binary: top-node indices).
   std::uint32_t capacity = 0;      ///< At most `max_deferred_treelets`.
   std::uint32_t count = 0;         ///< Entries used.
 };
@@ -241,6 +241,30 @@ OOC_HD OOC_FORCE_INLINE bool suspend_ray(DeferredTreelets& deferred, std::uint32
   return false;
 }
 
+/// A top walk at the large root of treelet `k`, whose top-stack entry is `entry`: walks the
+/// treelet if `resolve` has it at hand, else passes over it while `deferred` has room;
+/// true for both. Else pushes the entry back, untested, and suspends the ray (false).
+template <TriangleTest Test, class View, class Resolve>
+OOC_HD OOC_FORCE_INLINE bool visit_large_root(std::uint32_t entry, std::uint32_t k, std::uint32_t* stack,
+                                              float* stack_t, std::uint32_t& sp, const RayPrecomputed& r, float tmin,
+                                              Hit& best, DeferredTreelets& deferred, Resolve& resolve) {
+  View view;
+  std::uint32_t first = 0;
+  if (resolve(k, view, first)) {
+    traverse_treelet<Test>(view, first, r, tmin, best);
+    return true;
+  }
+  if (deferred.count < deferred.capacity) {
+    deferred.nodes[deferred.count++] = entry;
+    return true;
+  }
+  OOC_ASSERT(sp < max_traversal_stack);
+  stack[sp] = entry;
+  stack_t[sp] = untested_entry;
+  ++sp;
+  return suspend_ray(deferred, stack, stack_t, sp);
+}
+
 /// Continues the top traversal of a ray from its stack (`stack[0, sp)`, entry distances in
 /// `stack_t`) until the stack is empty (returns true: the ray is done) or it suspends
 /// (returns false: the large roots whose treelets were not at hand are back on the stack,
@@ -273,22 +297,9 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top(const Aabb* boxes, const NodeLink* lin
         if (descend_nearer(boxes, links, link.index, r, tmin, best, stack, stack_t, sp, node, link)) continue;
         break;  // neither child: pop
       }
-      // A large root: walk its treelet if at hand, else pass over it or suspend on it.
-      View view;
-      std::uint32_t first = 0;
-      if (!resolve(link.index, view, first)) {
-        if (deferred.count < deferred.capacity) {
-          deferred.nodes[deferred.count++] = node;
-          break;  // pass over it: pop the next entry
-        }
-        OOC_ASSERT(sp < max_traversal_stack);
-        stack[sp] = node;
-        stack_t[sp] = untested_entry;
-        ++sp;
-        return suspend();
-      }
-      traverse_treelet<Test>(view, first, r, tmin, best);
-      break;
+      if (!visit_large_root<Test, View>(node, link.index, stack, stack_t, sp, r, tmin, best, deferred, resolve))
+        return false;  // suspended
+      break;           // walked or passed over: pop the next entry
     }
   }
 }

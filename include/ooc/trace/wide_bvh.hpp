@@ -28,6 +28,8 @@
 
 #include <cstdint>
 #include <cstring>
+#include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "ooc/bvh/hlbvh.hpp"
@@ -42,8 +44,17 @@ namespace ooc {
 /// Children of a wide node.
 inline constexpr std::uint32_t wide_lanes = 4;
 
-/// `WideNode::count` of an unused child lane (its box is empty: no ray meets it).
+/// `WideNode::count` of an unused child lane (its box is empty: no finite ray meets it,
+/// and the walks mask their hits with `WideNode::live_lanes`).
 inline constexpr std::uint32_t wide_empty_lane = 0xFFFFFFFEu;
+
+/// A top-stack entry of the wide top walk: lane `lane` of top node `node` (the child
+/// there), or `wide_top_root` for node 0 itself.
+OOC_HD OOC_FORCE_INLINE std::uint32_t wide_top_entry(std::uint32_t node, std::uint32_t lane) {
+  return node * wide_lanes + lane;
+}
+/// The top-stack entry of the root (node 0, whose lanes are tested when it is visited).
+inline constexpr std::uint32_t wide_top_root = 0xFFFFFFFFu;
 
 /// A node of up to four children, 128 bytes: `side[0]` the children's lo corners and
 /// `side[1]` their hi corners, axis by axis, lane by lane; then each child's link as a
@@ -54,6 +65,24 @@ struct alignas(16) WideNode {
   float side[2][3][wide_lanes];         ///< [lo or hi][axis][lane].
   std::uint32_t child[wide_lanes];      ///< Wide node (inner) or first local triangle (leaf).
   std::uint32_t count[wide_lanes];      ///< 0 (inner), triangles (leaf), or `wide_empty_lane`.
+
+  /// The box of lane `l`.
+  OOC_HD Aabb box(std::uint32_t l) const {
+    return Aabb{{side[0][0][l], side[0][1][l], side[0][2][l]}, {side[1][0][l], side[1][1][l], side[1][2][l]}};
+  }
+  /// Sets the box of lane `l`.
+  OOC_HD void set_box(std::uint32_t l, const Aabb& b) {
+    side[0][0][l] = b.lo.x, side[0][1][l] = b.lo.y, side[0][2][l] = b.lo.z;
+    side[1][0][l] = b.hi.x, side[1][1][l] = b.hi.y, side[1][2][l] = b.hi.z;
+  }
+  /// The lanes in use, one bit each. A walk masks its box hits with them: an unused lane's
+  /// empty box is missed by every finite ray, but a ray with a NaN or infinite component
+  /// makes every slab NaN, which the slab test ignores.
+  OOC_HD std::uint32_t live_lanes() const {
+    std::uint32_t live = 0;
+    for (std::uint32_t l = 0; l < wide_lanes; ++l) live |= count[l] != wide_empty_lane ? 1u << l : 0u;
+    return live;
+  }
 };
 static_assert(sizeof(WideNode) == 128, "a wide node is two 64-byte lines");
 
@@ -153,12 +182,7 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
     WideNode n;
     for (std::uint32_t l = 0; l < wide_lanes; ++l) {
       const bool live = l < used;
-      const Aabb box = live ? boxes[lanes[l]] : Aabb::empty();
-      const float lo[3] = {box.lo.x, box.lo.y, box.lo.z}, hi[3] = {box.hi.x, box.hi.y, box.hi.z};
-      for (int a = 0; a < 3; ++a) {
-        n.side[0][a][l] = lo[a];
-        n.side[1][a][l] = hi[a];
-      }
+      n.set_box(l, live ? boxes[lanes[l]] : Aabb::empty());
       if (!live) {
         n.child[l] = 0;
         n.count[l] = wide_empty_lane;
@@ -198,6 +222,9 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
   w.primitive_count = h.primitive_count;
   if (!h.top_links.empty())
     detail::widen_binary_tree(h.top_boxes.data(), h.top_links.data(), std::uint32_t(h.top_links.size()), 1, w.top_nodes);
+  if (w.top_nodes.size() >= wide_top_root / wide_lanes)
+    throw std::length_error("ooc: trace: " + std::to_string(w.top_nodes.size()) +
+                            " wide top nodes exceed the 32-bit top-stack entries (node * 4 + lane)");
   w.triangle_ids = h.triangle_ids;
   w.treelets.resize(h.treelets.size());
   std::vector<std::vector<WideNode>> nodes(h.treelets.size());
@@ -232,31 +259,41 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
 /// Stack entries the wide walk keeps a ray (three pushed a level at most).
 inline constexpr std::uint32_t max_wide_stack = 192;
 
-/// Deepest node of a BFS-ordered wide tree of `count` nodes, in edges from node 0.
-inline std::uint32_t wide_tree_depth(const WideNode* nodes, std::uint32_t count) {
-  std::vector<std::uint32_t> depth(count, 0);
-  std::uint32_t deepest = 0;
-  for (std::uint32_t i = 0; i < count; ++i) {  // BFS order: parents first
-    deepest = depth[i] > deepest ? depth[i] : deepest;
-    for (std::uint32_t l = 0; l < wide_lanes; ++l)
-      if (nodes[i].count[l] == 0 && nodes[i].child[l] < count) depth[nodes[i].child[l]] = depth[i] + 1;
+/// The most stack entries a walk of the BFS-ordered wide tree of `count` nodes may hold,
+/// and (`height`) its deepest node in edges from node 0. At a node the walk pushes the
+/// lanes it meets but one and goes on into that one; an entry popped later goes on with
+/// fewer of them left. So a node needs its live lanes - 1 plus the most any inner child
+/// needs (children after parents in BFS order: one pass from the end).
+inline std::uint32_t wide_tree_stack(const WideNode* nodes, std::uint32_t count, std::uint32_t* height = nullptr) {
+  if (count == 0) return 0;
+  std::vector<std::uint32_t> need(count, 0), below(count, 0);
+  for (std::uint32_t i = count; i-- > 0;) {
+    std::uint32_t live = 0, most = 0, deepest = 0;
+    for (std::uint32_t l = 0; l < wide_lanes; ++l) {
+      if (nodes[i].count[l] == wide_empty_lane) continue;
+      ++live;
+      const std::uint32_t c = nodes[i].child[l];
+      if (nodes[i].count[l] != 0 || c <= i || c >= count) continue;  // leaves (and links that are not children)
+      most = need[c] > most ? need[c] : most;
+      deepest = below[c] + 1 > deepest ? below[c] + 1 : deepest;
+    }
+    need[i] = (live > 0 ? live - 1 : 0) + most;
+    below[i] = deepest;
   }
-  return deepest;
+  if (height != nullptr) *height = below[0];
+  return need[0];
 }
 
-/// Stack entries a ray's walk of wide treelet `v` may need: three a level.
-inline std::uint32_t treelet_stack_entries(const WideTreeletView& v) {
-  return 3 * (wide_tree_depth(v.nodes, v.node_count) + 1);
-}
+/// Stack entries a ray's walk of wide treelet `v` may need.
+inline std::uint32_t treelet_stack_entries(const WideTreeletView& v) { return wide_tree_stack(v.nodes, v.node_count); }
 /// The wide walk's stack capacity.
 inline constexpr std::uint32_t treelet_stack_capacity(const WideTreeletView&) { return max_wide_stack; }
 
-/// The depth of `h`'s wide top tree and the stacks its walks need: three top-stack
-/// entries a level, plus the large root a suspending ray pushes back.
+/// The depth of `h`'s wide top tree and the stacks its walks need (`wide_tree_stack`; the
+/// top stack one more, for the large root a suspending ray pushes back).
 inline HlbvhDepths hlbvh_depths(const WideHlbvh& h) {
   HlbvhDepths d;
-  d.top = wide_tree_depth(h.top_nodes.data(), std::uint32_t(h.top_nodes.size()));
-  d.top_stack = 3 * (d.top + 1) + 1;
+  d.top_stack = wide_tree_stack(h.top_nodes.data(), std::uint32_t(h.top_nodes.size()), &d.top) + 1;
   d.treelet_stack_capacity = max_wide_stack;
   for (std::size_t k = 0; k < h.treelets.size(); ++k) {
     const std::uint32_t t = treelet_stack_entries(h.treelet(k));
@@ -350,7 +387,7 @@ OOC_HD OOC_FORCE_INLINE std::uint32_t order_lanes(std::uint32_t hits, const floa
                                                   std::uint32_t order[wide_lanes]) {
   std::uint32_t met = 0;
   for (; hits != 0; hits &= hits - 1) {
-    const std::uint32_t l = std::uint32_t(__builtin_ctz(hits));
+    const std::uint32_t l = count_trailing_zeros32(hits);
     std::uint32_t j = met++;
     for (; j > 0 && tnear[order[j - 1]] > tnear[l]; --j) order[j] = order[j - 1];
     order[j] = l;
@@ -374,7 +411,7 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uin
     if (count == 0) {
       const WideNode& n = v.nodes[child];
       float tn[wide_lanes];
-      std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn);
+      std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn) & n.live_lanes();
       if (hits != 0) {
         std::uint32_t order[wide_lanes];
         const std::uint32_t met = order_lanes(hits, tn, order);
@@ -410,13 +447,6 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uin
   }
 }
 
-/// A top-stack entry of the wide top walk: lane `lane` of top node `node` (the child
-/// there), or `wide_top_root` for node 0 itself.
-OOC_HD OOC_FORCE_INLINE std::uint32_t wide_top_entry(std::uint32_t node, std::uint32_t lane) {
-  return node * wide_lanes + lane;
-}
-/// The top-stack entry of the root (node 0, whose lanes are tested when it is visited).
-inline constexpr std::uint32_t wide_top_root = 0xFFFFFFFFu;
 
 /// `traverse_top` over a wide top tree: continues a ray from its top stack (entries
 /// `wide_top_entry`, entry distances in `stack_t`, `untested_entry` for the root and for
@@ -428,12 +458,11 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top_wide(const WideNode* nodes, std::uint3
                                                std::uint32_t& sp, const RayPrecomputed& r, float tmin, Hit& best,
                                                DeferredTreelets& deferred, Resolve&& resolve) {
   const WideBoxRay wr = make_wide_box_ray(r.box);
-  auto suspend = [&]() { return suspend_ray(deferred, stack, stack_t, sp); };
   for (;;) {
     // Pop an entry that may still hold a closer hit; test its lane if nobody did.
     std::uint32_t entry, child, count;
     for (;;) {
-      if (sp == 0) return deferred.count == 0 ? true : suspend();
+      if (sp == 0) return deferred.count == 0 ? true : suspend_ray(deferred, stack, stack_t, sp);
       --sp;
       const float t = stack_t[sp];
       if (t > cull_distance(best.t)) continue;
@@ -457,7 +486,7 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top_wide(const WideNode* nodes, std::uint3
     while (count == 0) {
       const WideNode& n = nodes[child];
       float tn[wide_lanes];
-      std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn);
+      std::uint32_t hits = intersect_wide(wr, n, tmin, cull_distance(best.t), tn) & n.live_lanes();
       if (hits == 0) break;
       std::uint32_t order[wide_lanes];
       const std::uint32_t met = order_lanes(hits, tn, order);
@@ -472,21 +501,8 @@ OOC_HD OOC_FORCE_INLINE bool traverse_top_wide(const WideNode* nodes, std::uint3
       child = n.child[order[0]];
     }
     if (count != hlbvh_treelet_link) continue;  // no lane met: pop
-    // A large root: walk its treelet if at hand, else pass over it or suspend on it.
-    View view;
-    std::uint32_t first = 0;
-    if (!resolve(child, view, first)) {
-      if (deferred.count < deferred.capacity) {
-        deferred.nodes[deferred.count++] = entry;
-        continue;
-      }
-      OOC_ASSERT(sp < max_traversal_stack);
-      stack[sp] = entry;
-      stack_t[sp] = untested_entry;
-      ++sp;
-      return suspend();
-    }
-    traverse_treelet<Test>(view, first, r, tmin, best);
+    if (!visit_large_root<Test, View>(entry, child, stack, stack_t, sp, r, tmin, best, deferred, resolve))
+      return false;  // suspended
   }
 }
 
