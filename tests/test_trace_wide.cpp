@@ -337,3 +337,46 @@ TEST_CASE("wide: rays with NaN or infinite components miss, as in the binary wal
   const Agreement f = compare_walks(h, w, rays, ooc::TriangleTest::fast);
   CHECK(f.same == rays.size());
 }
+
+TEST_CASE("wide: the stack need is live lanes - 1 a node plus the most an inner child needs") {
+  // A wide node of `live` lanes; lane 0 inner (child `child`) when `child` != 0, the rest leaves.
+  auto node = [](std::uint32_t live, std::uint32_t child) {
+    ooc::WideNode n{};
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+      n.set_box(l, l < live ? ooc::Aabb{{0, 0, 0}, {1, 1, 1}} : ooc::Aabb::empty());
+      n.child[l] = l == 0 && child != 0 ? child : l;
+      n.count[l] = l >= live ? ooc::wide_empty_lane : (l == 0 && child != 0 ? 0u : 1u);
+    }
+    return n;
+  };
+  std::uint32_t height = 0;
+  // A thin path of two-lane nodes needs one entry a level, as the binary walk does.
+  std::vector<ooc::WideNode> path;
+  for (std::uint32_t i = 0; i < 40; ++i) path.push_back(node(2, i + 1 < 40 ? i + 1 : 0));
+  CHECK(ooc::wide_tree_stack(path.data(), std::uint32_t(path.size()), &height) == 40);
+  CHECK(height == 39);
+  // Full nodes need three a level; a leaf-only root needs its lanes - 1.
+  std::vector<ooc::WideNode> full = {node(4, 1), node(4, 2), node(3, 0)};
+  CHECK(ooc::wide_tree_stack(full.data(), 3, &height) == 3 + 3 + 2);
+  CHECK(height == 2);
+  const ooc::WideNode leaves = node(4, 0);
+  CHECK(ooc::wide_tree_stack(&leaves, 1) == 3);
+  // On a built hierarchy: the top stack one more than its tree's need (the pushed-back large
+  // root), the treelets' need at most three a level and at least one.
+  const ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj");
+  const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), 1024);
+  const ooc::WideHlbvh w = ooc::widen_hlbvh(h);
+  const ooc::HlbvhDepths d = ooc::hlbvh_depths(w);
+  CHECK(d.top_stack == ooc::wide_tree_stack(w.top_nodes.data(), std::uint32_t(w.top_nodes.size())) + 1);
+  CHECK(d.treelet_stack_capacity == ooc::max_wide_stack);
+  std::uint32_t deepest = 0;
+  for (std::size_t k = 0; k < w.treelets.size(); ++k) {
+    const ooc::WideTreeletView v = w.treelet(k);
+    std::uint32_t hk = 0;
+    const std::uint32_t need = ooc::wide_tree_stack(v.nodes, v.node_count, &hk);
+    CHECK(need <= 3 * (hk + 1));
+    CHECK(need >= hk + 1);
+    deepest = std::max(deepest, need);
+  }
+  CHECK(d.treelet_stack == deepest);
+}

@@ -394,9 +394,12 @@ class CpuSimtDevice {
   /// table serves a round's treelets, tens of copies under the 4 MiB from which one copy
   /// is split, with one call.
   void copy_to_device_batch(const HostToDeviceCopy* copies, std::size_t n) {
-    std::size_t bytes = 0;
-    for (std::size_t i = 0; i < n; ++i) bytes += copies[i].bytes;
-    if (n == 1 || worker_threads() < 2) {
+    std::size_t bytes = 0, largest = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      bytes += copies[i].bytes;
+      largest = copies[i].bytes > largest ? copies[i].bytes : largest;
+    }
+    if (n == 1 || worker_threads() < 2 || largest >= parallel_copy_from) {  // each copy split itself
       for (std::size_t i = 0; i < n; ++i) copy(copies[i].device_dst, copies[i].host_src, copies[i].bytes);
     } else {
 #pragma omp parallel for num_threads(worker_threads()) schedule(dynamic, 1)
@@ -441,10 +444,11 @@ class CpuSimtDevice {
   }
   /// A large copy runs on every worker, as a GPU's copy engine runs beside the host: a
   /// one-thread memcpy would make the emulator's transfers, not its kernels, the cost.
+  /// Bytes from which one copy is split over the workers.
+  static constexpr std::size_t parallel_copy_from = std::size_t(4) << 20;
   void copy(void* dst, const void* src, std::size_t bytes) {
-    constexpr std::size_t parallel_from = std::size_t(4) << 20;
     const int workers = worker_threads();
-    if (bytes < parallel_from || workers < 2) {
+    if (bytes < parallel_copy_from || workers < 2) {
       std::memcpy(dst, src, bytes);
       return;
     }

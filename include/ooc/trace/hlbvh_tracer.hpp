@@ -1,6 +1,6 @@
 /// \file
-/// The out-of-core closest-hit traversal of §6 on a device: the top nodes (boxes and
-/// links) uploaded once and resident for the tracer's life; every treelet a segment of a
+/// The out-of-core closest-hit traversal of §6 on a device: the top nodes uploaded once and
+/// resident for the tracer's life (4-wide by default, trace/wide_bvh.hpp); every treelet a segment of a
 /// `SegmentTable` paged into a pool of a byte budget; two stacks per ray, the top
 /// stack kept in device memory across rounds and the treelet stack local to the kernel.
 ///
@@ -9,7 +9,8 @@
 /// the pool raises the treelet's request bit and passes over it (up to
 /// `TracerConfig::deferred_treelets` of them), then stops for this round, still active,
 /// with those large roots back on its top stack. Between rounds the host serves the requests
-/// that fit (segment_table.hpp: ascending treelet id, FIFO by place), one copy a segment,
+/// that fit (segment_table.hpp: ascending treelet id, FIFO by place), one copy a segment
+/// (a round's copies in one batch),
 /// and updates the table. Every active ray ends a round with a request raised, so a round
 /// that raises none ends the batch: every top stack is empty. Each round with requests
 /// serves at least one, whose rays advance, so rounds are bounded; `max_rounds` is a last
@@ -19,7 +20,8 @@
 ///
 /// Rays go to the device in batches that fit the arena beside the tracer's resident data
 /// (`TracerConfig::max_batch_rays` at most): a ray, its best hit (32 bytes each), its top
-/// stack (4 bytes an entry, the top depth + 1 + `deferred_treelets` entries) and its stack size. Hits come back
+/// stack (4 bytes an entry, `top_stack_entries`: what the top walk pushes plus
+/// `deferred_treelets`) and its stack size. Hits come back
 /// with the sorted position mapped to the scene triangle id on the host (`triangle_ids`
 /// is not needed on the device).
 #pragma once
@@ -162,7 +164,8 @@ struct TraceRoundKernel {
 }  // namespace detail
 
 /// The out-of-core tracer over one hierarchy on one arena (see the file comment):
-/// `Hierarchy` a `WideHlbvh` (the default: treelets walked 4-wide, trace/wide_bvh.hpp) or
+/// `Hierarchy` a `WideHlbvh` (the default: the top tree and treelets walked 4-wide,
+/// trace/wide_bvh.hpp) or
 /// an `Hlbvh` (the build's binary layout walked as it is). Both give the same hits, bit
 /// for bit. A hierarchy passed in must outlive the tracer; its resident data stays on the
 /// arena until then.

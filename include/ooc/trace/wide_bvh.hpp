@@ -1,12 +1,12 @@
 /// \file
-/// The tracer's 4-wide form of an Hlbvh's treelets: each treelet's binary nodes (bvh/hlbvh.hpp)
-/// collapsed into nodes of up to four children whose boxes lie side by side, one axis
-/// side of all four in one 16-byte row, so one ray tests four boxes in one pass of SIMD
-/// lanes (SSE2 on the host; the same rules lane by lane elsewhere).
+/// The tracer's 4-wide form of an Hlbvh: the binary nodes (bvh/hlbvh.hpp) of its top tree
+/// and of each treelet collapsed into nodes of up to four children whose boxes lie side
+/// by side, one axis side of all four in one 16-byte row, so one ray tests four boxes in
+/// one pass of SIMD lanes (SSE2 on the host; the same rules lane by lane elsewhere).
 ///
 /// Why: the binary walk waits on a node's two boxes and tests them one at a time; on the
-/// 4M-triangle shelves a bounce ray tests ~57 boxes at ~45 cycles each, and Embree's own
-/// Morton tree walked 4-wide traces the same rays 2.3-3.3x faster (docs/BENCHMARKS.md).
+/// bunny a bounce ray tested ~57 boxes at ~45 cycles each, and Embree's own Morton tree
+/// walked wide traced the same rays 2.3-3.3x faster (docs/BENCHMARKS.md, session 12).
 /// The collapse is the usual one for wide BVHs from binary ones: a wide node starts from
 /// a binary node's two children and repeatedly opens the inner child of largest surface
 /// area, until it has four children or only leaves (Wald, Benthin, Boulos, "Getting Rid
@@ -33,6 +33,7 @@
 #include <vector>
 
 #include "ooc/bvh/hlbvh.hpp"
+#include "ooc/bvh/sah.hpp"
 #include "ooc/config.hpp"
 #include "ooc/scene/box_lanes.hpp"
 #include "ooc/trace/intersect.hpp"
@@ -129,12 +130,6 @@ struct WideHlbvh {
 
 namespace detail {
 
-/// Half the surface area of `b` (the collapse's measure; empty boxes 0).
-inline double half_area(const Aabb& b) {
-  const double x = double(b.hi.x) - b.lo.x, y = double(b.hi.y) - b.lo.y, z = double(b.hi.z) - b.lo.z;
-  return x < 0 || y < 0 || z < 0 ? 0.0 : x * y + y * z + z * x;
-}
-
 /// Appends the wide nodes of the BFS-ordered binary tree of `node_count` nodes (`boxes`,
 /// `links`, children adjacent) to `out`: BFS order, node 0 from the root's children, or
 /// the root alone when it is a leaf. Children keep the binary order (lower primitives
@@ -169,7 +164,7 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
       double most = -1.0;
       for (std::uint32_t l = 0; l < used; ++l) {
         if (!opens(lanes[l])) continue;
-        const double a = half_area(boxes[lanes[l]]);
+        const double a = box_area(boxes[lanes[l]]);
         if (a > most) most = a, open = l;
       }
       if (open == wide_lanes) break;
@@ -214,9 +209,9 @@ struct WidenConfig {
   std::uint32_t leaf_triangles = 1;
 };
 
-/// The 4-wide form of `h` (see the file comment): the same top nodes, triangle ids and
-/// local geometry, each treelet's nodes collapsed. Host memory: the wide segments beside
-/// `h` until the caller drops `h`.
+/// The 4-wide form of `h` (see the file comment): its top tree and each treelet collapsed,
+/// the same triangle ids and local geometry. Host memory: the wide form beside `h` until
+/// the caller drops `h`.
 inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
   WideHlbvh w;
   w.primitive_count = h.primitive_count;
@@ -256,7 +251,7 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
   return w;
 }
 
-/// Stack entries the wide walk keeps a ray (three pushed a level at most).
+/// Stack entries the wide treelet walk keeps a ray (what a treelet needs: `wide_tree_stack`).
 inline constexpr std::uint32_t max_wide_stack = 192;
 
 /// The most stack entries a walk of the BFS-ordered wide tree of `count` nodes may hold,
@@ -446,7 +441,6 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uin
     }
   }
 }
-
 
 /// `traverse_top` over a wide top tree: continues a ray from its top stack (entries
 /// `wide_top_entry`, entry distances in `stack_t`, `untested_entry` for the root and for
