@@ -80,9 +80,15 @@ struct alignas(16) WideNode {
   /// empty box is missed by every finite ray, but a ray with a NaN or infinite component
   /// makes every slab NaN, which the slab test ignores.
   OOC_HD std::uint32_t live_lanes() const {
+#if OOC_BOX_LANES
+    const __m128i empty = _mm_cmpeq_epi32(_mm_load_si128(reinterpret_cast<const __m128i*>(count)),
+                                          _mm_set1_epi32(std::int32_t(wide_empty_lane)));
+    return std::uint32_t(_mm_movemask_ps(_mm_castsi128_ps(empty))) ^ 0xFu;
+#else
     std::uint32_t live = 0;
     for (std::uint32_t l = 0; l < wide_lanes; ++l) live |= count[l] != wide_empty_lane ? 1u << l : 0u;
     return live;
+#endif
   }
 };
 static_assert(sizeof(WideNode) == 128, "a wide node is two 64-byte lines");
