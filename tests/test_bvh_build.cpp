@@ -7,7 +7,9 @@
 #include <doctest/doctest.h>
 
 #include <cstdint>
+#include <algorithm>
 #include <cstring>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -242,5 +244,67 @@ TEST_CASE("hlbvh build: coarser Morton grids equal the reference at the same bit
     const double sah = ooc::sah_cost(tree);
     if (bits == 4) CHECK(sah > previous_sah);  // 16 cells an axis: clearly a worse tree
     previous_sah = sah;
+  }
+}
+
+TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order, by table and by sort") {
+  Device device = ooc_test::make_device();
+  ooc::DeviceArena<Device> arena(device, 16ull << 20);
+  // Roots whose id ranges (largest less least) lie either side of the table's limit, three
+  // words a corner: 3 * 3t - 1 takes the table, 3 * 3t the sort; one of identical ids; one of
+  // ids spread over the 32-bit range; one of a single narrow run.
+  std::mt19937 rng(7);
+  std::vector<std::vector<ooc::TriangleIndices>> roots;
+  auto root_of = [&](std::uint32_t triangles, std::uint32_t lo, std::uint32_t range) {
+    std::vector<ooc::TriangleIndices> r(triangles);
+    for (auto& t : r)
+      for (std::uint32_t& v : t.v) v = lo + std::uint32_t(rng() % (std::uint64_t(range) + 1));
+    r.front().v[0] = lo;  // the range's ends are present
+    r.back().v[2] = lo + range;
+    roots.push_back(r);
+  };
+  root_of(1000, 5000, 9 * 1000 - 1);
+  root_of(1000, 5000, 9 * 1000);
+  root_of(7, 42, 0);
+  root_of(300, 0, 0xFFFFFFFFu);
+  root_of(2000, 123456, 700);
+  std::vector<std::uint32_t> first_slot{0};
+  std::vector<ooc::TriangleIndices> vi;
+  for (const auto& r : roots) {
+    vi.insert(vi.end(), r.begin(), r.end());
+    first_slot.push_back(std::uint32_t(vi.size()));
+  }
+  const std::uint64_t m = vi.size(), corners = 3 * m, n_roots = roots.size();
+  auto first_dev = arena.allocate<std::uint32_t>(n_roots + 1);
+  auto vi_dev = arena.allocate<ooc::TriangleIndices>(m);
+  auto scratch = arena.allocate<std::uint32_t>(ooc::detail::DedupRootVerticesKernel::scratch_words * corners);
+  auto unique = arena.allocate<std::uint32_t>(corners);
+  auto local = arena.allocate<std::uint32_t>(corners);
+  auto distinct = arena.allocate<std::uint32_t>(n_roots);
+  arena.upload(first_dev, first_slot.data(), "first");
+  arena.upload(vi_dev, vi.data(), "vi");
+  device.launch("dedup", n_roots,
+                ooc::detail::DedupRootVerticesKernel{first_dev.data, vi_dev.data, scratch.data, unique.data, local.data,
+                                                     distinct.data});
+  std::vector<std::uint32_t> unique_host(corners), local_host(corners), distinct_host(n_roots);
+  arena.download(unique_host.data(), unique, "unique");
+  arena.download(local_host.data(), local, "local");
+  arena.download(distinct_host.data(), distinct, "distinct");
+  for (std::size_t r = 0; r < n_roots; ++r) {
+    CAPTURE(r);
+    // The oracle: the root's ids sorted and made unique; a corner's number is its id's rank.
+    std::vector<std::uint32_t> ids;
+    for (const auto& t : roots[r]) ids.insert(ids.end(), t.v, t.v + 3);
+    std::vector<std::uint32_t> sorted = ids;
+    std::stable_sort(sorted.begin(), sorted.end());
+    sorted.erase(std::unique(sorted.begin(), sorted.end()), sorted.end());
+    REQUIRE(distinct_host[r] == sorted.size());
+    const std::size_t base = 3 * std::size_t(first_slot[r]);
+    CHECK(std::equal(sorted.begin(), sorted.end(), unique_host.begin() + std::ptrdiff_t(base)));
+    bool ranks = true;
+    for (std::size_t i = 0; i < ids.size(); ++i)
+      ranks = ranks && local_host[base + i] ==
+                           std::size_t(std::lower_bound(sorted.begin(), sorted.end(), ids[i]) - sorted.begin());
+    CHECK(ranks);
   }
 }

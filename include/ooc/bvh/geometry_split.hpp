@@ -17,7 +17,10 @@
 ///   contiguous and in root order already, so the sort is segmented: one block a root sorts
 ///   the root's vertex ids in the cache (`block_radix_sort`) and scans its own VH, which is
 ///   the order and the numbers the global sort of (root << 32 | vertex) gives, without its
-///   passes through memory. A scan of the roots' distinct counts gives their vertex bases.
+///   passes through memory. A root whose ids span a range no wider than three words a
+///   corner skips the sort: it marks its ids in a table over the range and scans the
+///   table, which gives the same numbers. A scan of the roots' distinct counts gives their
+///   vertex bases.
 /// - The distinct vertices come from the scene's vertex buffer through paging.
 /// The result stays in the arena for stage 3b (hlbvh_builder.hpp), which writes it back
 /// with the treelets. Kernel-side work is identical on every device, so the local buffers
@@ -116,12 +119,16 @@ struct PagedGatherKernel {
 };
 
 /// Kernel: the vertex deduplication of one root a block (Figure 8's keys, sort, VH and
-/// SVH, segmented by root). Block r writes its root's corners' scene vertex ids, less the
-/// root's least id, as keys and their corner numbers within the root as values, sorts them
-/// stably (`block_radix_sort`, in the cache), marks each key unlike its predecessor (VH)
-/// and scans the marks in the block (SVH): each corner's local index is its key's number,
-/// and the distinct ids go in order to the front of the root's run of `unique`;
-/// `distinct[r]` is their count.
+/// SVH, segmented by root). Block r numbers its root's distinct scene vertex ids in
+/// ascending order: each corner's local index is its id's number, the distinct ids go in
+/// order to the front of the root's run of `unique`, and `distinct[r]` is their count.
+///
+/// Two ways give the same numbers. When the root's id range (largest less least, plus one)
+/// fits its scratch, the block marks the ids present in a table over the range, scans the
+/// marks (the range's VH and SVH) and reads each corner's number from the table: one pass
+/// over the corners and two over the range. Otherwise it sorts the ids less the least as
+/// keys, with the corners as values (`block_radix_sort`, in the cache), marks each key
+/// unlike its predecessor (VH) and scans the marks (SVH), as Figure 8 does.
 struct DedupRootVerticesKernel {
   static constexpr std::uint32_t block_threads = detail::radix_block_threads;  ///< Threads per block.
   /// Shared storage: the sort's counters, the VH scan, each thread's id range.
@@ -131,12 +138,12 @@ struct DedupRootVerticesKernel {
     std::uint32_t lo[block_threads];                     ///< Least id of the thread's corners.
     std::uint32_t hi[block_threads];                     ///< Largest id of the thread's corners.
   };
+  /// Scratch words a corner: the sort's keys, values and values' double buffer, or the table.
+  static constexpr std::uint32_t scratch_words = 3;
   const std::uint32_t* first_slot;  ///< R + 1: root r's triangles are slots [first_slot[r], first_slot[r + 1]).
   const TriangleIndices* vi;        ///< M: each slot's scene vertex ids.
-  std::uint32_t* keys;              ///< 3M: the ids less the root's least, sorted root by root.
-  std::uint32_t* values;            ///< 3M: the corners within the root, in the keys' order.
-  std::uint32_t* unique;            ///< 3M: the sort's double buffer, then each root's distinct ids first.
-  std::uint32_t* values_alt;        ///< 3M: the sort's double buffer for the values.
+  std::uint32_t* scratch;           ///< 3 * 3M: root r's three words a corner from 9 * first_slot[r].
+  std::uint32_t* unique;            ///< 3M: the sort's key double buffer, then each root's distinct ids first.
   std::uint32_t* local_indices;     ///< Out, 3M: per corner, its vertex within its root.
   std::uint32_t* distinct;          ///< Out, R: each root's distinct vertices.
 
@@ -145,19 +152,16 @@ struct DedupRootVerticesKernel {
     const std::uint64_t r = block.index();
     const std::uint64_t slot0 = first_slot[r], base = 3 * slot0;
     const std::uint32_t m = std::uint32_t(3 * (first_slot[r + 1] - slot0));
-    std::uint32_t* k = keys + base;
-    std::uint32_t* v = values + base;
-    // The keys are the ids less the root's least one: the sort then runs over the bits of
-    // the root's id range alone (a root within one mesh of 36K vertices: two passes).
+    // The root's corners' ids, three a triangle (TriangleIndices is three packed words).
+    const std::uint32_t* ids = reinterpret_cast<const std::uint32_t*>(vi + slot0);
+    std::uint32_t* work = scratch + scratch_words * base;
     block.phase([&](std::uint32_t t) {
-      const ThreadShare s = thread_share(t, block_threads, m / 3);
+      const ThreadShare s = thread_share(t, block_threads, m);
       std::uint32_t lo = 0xFFFFFFFFu, hi = 0;
-      for (std::uint64_t i = s.begin; i < s.end; ++i)
-        for (std::uint32_t c = 0; c < 3; ++c) {
-          const std::uint32_t id = vi[slot0 + i].v[c];
-          lo = id < lo ? id : lo;
-          hi = id > hi ? id : hi;
-        }
+      for (std::uint64_t i = s.begin; i < s.end; ++i) {
+        lo = ids[i] < lo ? ids[i] : lo;
+        hi = ids[i] > hi ? ids[i] : hi;
+      }
       shared.lo[t] = lo;
       shared.hi[t] = hi;
     });
@@ -166,18 +170,68 @@ struct DedupRootVerticesKernel {
       lo = shared.lo[t] < lo ? shared.lo[t] : lo;
       hi = shared.hi[t] > hi ? shared.hi[t] : hi;
     }
+    const std::uint32_t range = hi - lo;  // the table needs range + 1 words
+    if (std::uint64_t(range) < std::uint64_t(scratch_words) * m)
+      number_by_table(block, shared, ids, lo, range + 1, work, r, base, m);
+    else
+      number_by_sort(block, shared, ids, lo, range, work, r, base, m);
+  }
+
+ private:
+  template <class Block>
+  OOC_HD void number_by_table(Block& block, Shared& shared, const std::uint32_t* ids, std::uint32_t lo,
+                              std::uint32_t size, std::uint32_t* table, std::uint64_t r, std::uint64_t base,
+                              std::uint32_t m) const {
     block.phase([&](std::uint32_t t) {
-      const ThreadShare s = thread_share(t, block_threads, m / 3);
-      for (std::uint64_t i = s.begin; i < s.end; ++i)
-        for (std::uint32_t c = 0; c < 3; ++c) {
-          k[3 * i + c] = vi[slot0 + i].v[c] - lo;
-          v[3 * i + c] = std::uint32_t(3 * i + c);
-        }
+      const ThreadShare s = thread_share(t, block_threads, size);
+      for (std::uint64_t i = s.begin; i < s.end; ++i) table[i] = 0;
     });
-    const std::uint32_t range = hi - lo;
+    // Threads mark the same word only with the same value.
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, m);
+      for (std::uint64_t i = s.begin; i < s.end; ++i) table[ids[i] - lo] = 1;
+    });
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, size);
+      std::uint32_t heads = 0;
+      for (std::uint64_t i = s.begin; i < s.end; ++i) heads += table[i];
+      shared.scan.items[t] = heads;
+    });
+    const std::uint32_t total = block_exclusive_scan(block, shared.scan, Plus{}, 0u);
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, size);
+      std::uint32_t number = shared.scan.items[t];  // SVH: distinct ids before the share
+      for (std::uint64_t i = s.begin; i < s.end; ++i)
+        if (table[i] != 0) {
+          unique[base + number] = std::uint32_t(i) + lo;
+          table[i] = number++;
+        }
+      if (t == 0) distinct[r] = total;
+    });
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, m);
+      for (std::uint64_t i = s.begin; i < s.end; ++i) local_indices[base + i] = table[ids[i] - lo];
+    });
+  }
+
+  template <class Block>
+  OOC_HD void number_by_sort(Block& block, Shared& shared, const std::uint32_t* ids, std::uint32_t lo,
+                             std::uint32_t range, std::uint32_t* work, std::uint64_t r, std::uint64_t base,
+                             std::uint32_t m) const {
+    std::uint32_t* k = work;
+    std::uint32_t* v = work + m;
+    // The keys are the ids less the root's least one: the sort then runs over the bits of
+    // the root's id range alone.
+    block.phase([&](std::uint32_t t) {
+      const ThreadShare s = thread_share(t, block_threads, m);
+      for (std::uint64_t i = s.begin; i < s.end; ++i) {
+        k[i] = ids[i] - lo;
+        v[i] = std::uint32_t(i);
+      }
+    });
     // Every bit up to the range's top may vary.
     const std::uint32_t varying = range == 0 ? 0u : 0xFFFFFFFFu >> (count_leading_zeros64(range) - 32);
-    block_radix_sort(block, shared.sort, k, v, unique + base, values_alt + base, m, false, 0, 32, varying);
+    block_radix_sort(block, shared.sort, k, v, unique + base, work + 2 * m, m, false, 0, 32, varying);
     block.phase([&](std::uint32_t t) {
       const ThreadShare s = thread_share(t, block_threads, m);
       std::uint32_t heads = 0;
@@ -273,7 +327,8 @@ std::uint64_t geometry_round_bytes(std::uint64_t m, std::uint64_t r) {
   const std::uint64_t corners = 3 * m;
   return geometry_kept_bytes<Device>(m, r) + Arena::template footprint<std::uint32_t>(r) +
          3 * Arena::template footprint<std::uint32_t>(m) + Arena::template footprint<TriangleIndices>(m) +
-         4 * Arena::template footprint<std::uint32_t>(corners) + Arena::template footprint<std::uint32_t>(r) +
+         Arena::template footprint<std::uint32_t>(detail::DedupRootVerticesKernel::scratch_words * corners) +
+         Arena::template footprint<std::uint32_t>(corners) + Arena::template footprint<std::uint32_t>(r) +
          Arena::template footprint<unsigned char>(detail::geometry_temp_bytes(m, r)) +
          RoundDriver<Device>::arena_bytes(corners);
 }
@@ -355,10 +410,9 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   auto tip = temporaries.template allocate<std::uint32_t>(m, "stage3a.tip");
   auto sti = temporaries.template allocate<std::uint32_t>(m, "stage3a.sti");
   auto vi = temporaries.template allocate<TriangleIndices>(m, "stage3a.vi");
-  auto keys = temporaries.template allocate<std::uint32_t>(corners, "stage3a.keys");
-  auto values = temporaries.template allocate<std::uint32_t>(corners, "stage3a.values");
+  auto scratch = temporaries.template allocate<std::uint32_t>(detail::DedupRootVerticesKernel::scratch_words * corners,
+                                                              "stage3a.dedup_scratch");
   auto unique = temporaries.template allocate<std::uint32_t>(corners, "stage3a.unique");
-  auto values_alt = temporaries.template allocate<std::uint32_t>(corners, "stage3a.values_alt");
   auto distinct = temporaries.template allocate<std::uint32_t>(r, "stage3a.distinct");
   const std::uint64_t temp_bytes = detail::geometry_temp_bytes(m, r);
   auto temp = temporaries.template allocate<unsigned char>(temp_bytes, "stage3a.temp");
@@ -408,8 +462,8 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
 
   // Per-root vertex deduplication (sorted keys, VH, SVH), then the roots' vertex bases.
   device.launch("stage3a.dedup", r,
-                detail::DedupRootVerticesKernel{g.first_slot.data, vi.data, keys.data, values.data, unique.data,
-                                                values_alt.data, g.local_indices.data, distinct.data});
+                detail::DedupRootVerticesKernel{g.first_slot.data, vi.data, scratch.data, unique.data,
+                                                g.local_indices.data, distinct.data});
   const std::uint32_t vertices =
       device_exclusive_sum(counted, distinct.data, g.vertex_base.data, r, temp.data, temp_bytes);
   arena.upload(g.vertex_base, r, &vertices, 1, "stage3a.vertex_base");  // the end of the last root
