@@ -391,8 +391,7 @@ class CpuSimtDevice {
   /// Copies every region of `copies[0, n)` from host to device memory, `n` transfers
   /// (destinations must not overlap). The copies are independent, so they are spread over
   /// the workers (a CUDA back end issues them on a stream and waits once): the segment
-  /// table serves a round's treelets, tens of copies under the 4 MiB from which one copy
-  /// is split, with one call.
+  /// table serves a round's treelets, tens of copies, with one call.
   void copy_to_device_batch(const HostToDeviceCopy* copies, std::size_t n) {
     std::size_t bytes = 0, largest = 0;
     for (std::size_t i = 0; i < n; ++i) {
@@ -444,8 +443,11 @@ class CpuSimtDevice {
   }
   /// A large copy runs on every worker, as a GPU's copy engine runs beside the host: a
   /// one-thread memcpy would make the emulator's transfers, not its kernels, the cost.
-  /// Bytes from which one copy is split over the workers.
-  static constexpr std::size_t parallel_copy_from = std::size_t(4) << 20;
+  /// Bytes from which one copy is split over the workers: waking the team costs a few
+  /// microseconds, a 128 KiB copy about ten. A small arena's copies are pages and sort
+  /// chunks of 100 KiB to 1 MiB; split only from 4 MiB, they left one worker waiting
+  /// while the other copied.
+  static constexpr std::size_t parallel_copy_from = std::size_t(128) << 10;
   void copy(void* dst, const void* src, std::size_t bytes) {
     const int workers = worker_threads();
     if (bytes < parallel_copy_from || workers < 2) {
