@@ -571,3 +571,55 @@ TEST_CASE("keep_resident: a second run over the same pages uploads none, a run o
   a_src.keep_resident(false);
   CHECK(run().pages_uploaded == 4 + 2 * (s.threads / s.small_page));
 }
+
+TEST_CASE("keep_resident: a pool that holds every page starts its first run with all of them, in one copy") {
+  auto device = ooc_test::make_device();
+  GatherSetup s;
+  s.threads = 64;
+  const auto src = make_src(s.src_size);
+  std::vector<std::uint32_t> idx(s.threads), out(s.threads);
+  for (std::uint64_t i = 0; i < s.threads; ++i) idx[i] = std::uint32_t((i * 7919) % s.src_size);
+  const std::uint64_t src_pages = s.src_size / s.src_page;
+  Arena arena(device, 4u << 20);
+  auto host_src = src;
+  for (bool whole : {true, false}) {
+    CAPTURE(whole);
+    const std::uint64_t slots = whole ? src_pages : src_pages - 1;
+    ooc::PagedArray<std::uint32_t, Device> a_src(arena, host_src.data(), host_src.size(), slots, s.src_page, "src");
+    a_src.keep_resident(true);
+    ooc::PagingConfig config;
+    config.eviction = ooc::EvictionPolicy::lru;
+    ooc::RoundDriver<Device> driver(arena, config);
+    ooc::PagedArray<std::uint32_t, Device> a_idx(arena, idx.data(), idx.size(), 1, s.threads, "idx");
+    ooc::PagedArray<std::uint32_t, Device> a_out(arena, out.data(), out.size(), 1, s.threads, "out");
+    a_idx.keep_resident(true);  // one page in one slot: whole, so it starts in-core too
+    auto run = [&]() {
+      std::fill(out.begin(), out.end(), 0u);
+      const ooc::PagingStats st = driver.run(
+          "gather", s.threads,
+          [&](const ooc::PagingRound& round) {
+            device.launch(round.label, ooc::blocks_for(s.threads, PagedGather::block_threads),
+                          PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, s.threads});
+          },
+          a_src, a_idx, a_out);
+      bool same = true;
+      for (std::uint64_t i = 0; i < s.threads; ++i) same = same && out[i] == 3 * src[idx[i]] + 1;
+      CHECK(same);
+      return st;
+    };
+    const ooc::PagingStats first = run();
+    if (whole) {
+      // Every src page and the idx page came before the first launch; only out was asked for.
+      CHECK(first.rounds == 2);
+      CHECK(first.pages_uploaded == src_pages + 1 + 1);
+      CHECK(a_src.resident_pages() == src_pages);
+    } else {
+      // A pool short of one page starts empty: the first launch only raises requests.
+      CHECK(first.rounds >= 2);
+      CHECK(first.pages_uploaded < src_pages + 2);
+      CHECK(a_src.resident_pages() < src_pages);
+    }
+    const ooc::PagingStats again = run();  // kept: only out comes up again
+    CHECK(again.pages_uploaded == 1);
+  }
+}

@@ -252,28 +252,28 @@ struct DedupRootVerticesKernel {
 };
 
 /// Kernel: the distinct vertices of one root a block, through paging: root r's i-th
-/// distinct id (`unique`) loads into slot `vertex_base[r] + i`.
+/// distinct id (`unique`) loads into vertex slot `vertex_base[r] + i`, which is also the
+/// thread of the paging run (one a vertex slot, not one a corner: the run's flags are a
+/// sixth as many on a closed mesh).
 struct LoadLocalVerticesKernel {
   static constexpr std::uint32_t block_threads = 128;  ///< Threads per block.
   const std::uint32_t* first_slot;   ///< R + 1 (see DedupRootVerticesKernel).
   const std::uint32_t* unique;       ///< 3M: each root's distinct ids first.
-  const std::uint32_t* distinct;     ///< R: their counts.
   const std::uint32_t* vertex_base;  ///< R + 1: each root's first vertex slot.
   PagedView<Vec3f> positions;        ///< The scene's vertex buffer.
   Vec3f* local_vertices;             ///< Out: the round's vertices, root by root.
-  std::uint32_t* status;             ///< Round-driver flags, one a corner.
+  std::uint32_t* status;             ///< Round-driver flags, one a vertex slot.
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     const std::uint64_t r = block.index();
-    const std::uint64_t base = 3 * std::uint64_t(first_slot[r]);
-    const std::uint64_t m = 3 * std::uint64_t(first_slot[r + 1]) - base, d = distinct[r];
-    Vec3f* out = local_vertices + vertex_base[r];
+    const std::uint32_t* ids = unique + 3 * std::uint64_t(first_slot[r]);
+    const std::uint64_t v0 = vertex_base[r], d = vertex_base[r + 1] - v0;
     block.phase([&](std::uint32_t t) {
-      const ThreadShare s = thread_share(t, block_threads, m);
+      const ThreadShare s = thread_share(t, block_threads, d);
       for (std::uint64_t i = s.begin; i < s.end; ++i) {
-        const std::uint64_t j = base + i;
+        const std::uint64_t j = v0 + i;
         if (status[j] == 0) continue;
-        if (i < d && !positions.read(block, unique[j], std::uint32_t(j), out[i])) continue;
+        if (!positions.read(block, ids[i], std::uint32_t(j), local_vertices[j])) continue;
         status[j] = 0;
       }
     });
@@ -471,12 +471,11 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   {
     auto& positions = pools.positions;
     account(driver.run(
-        "stage3a.vertices", corners,
+        "stage3a.vertices", vertices,
         [&](const PagingRound& round) {
           device.launch(round.label, r,
-                        detail::LoadLocalVerticesKernel{g.first_slot.data, unique.data, distinct.data,
-                                                        g.vertex_base.data, positions.view(), g.local_vertices.data,
-                                                        round.status.data});
+                        detail::LoadLocalVerticesKernel{g.first_slot.data, unique.data, g.vertex_base.data,
+                                                        positions.view(), g.local_vertices.data, round.status.data});
         },
         positions));
   }

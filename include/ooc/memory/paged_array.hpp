@@ -170,6 +170,12 @@ class PagedArray {
 
   /// The name used in labels and errors.
   const std::string& name() const { return name_; }
+  /// Pages in-core now.
+  std::uint64_t resident_pages() const {
+    std::uint64_t n = 0;
+    for (std::int64_t page : table_.slot_pages()) n += page != PageTable<Device>::empty_slot ? 1 : 0;
+    return n;
+  }
   /// Elements of the host array.
   std::uint64_t size() const { return size_; }
   /// Elements per page.
@@ -186,6 +192,9 @@ class PagedArray {
   /// runs gather from, with LRU eviction): a run then starts with the last one's pages
   /// instead of an empty table. Off by default (§4: a run starts with a clear table).
   /// Only for arrays no run writes and whose host data does not change between runs.
+  /// When the pool holds every page, the first run starts with all of them, uploaded in
+  /// one copy: the runs would request each page once anyway, and the first launch then
+  /// does its work instead of only raising requests.
   void keep_resident(bool on) { keep_resident_ = on; }
 
   /// The kernel-side view for the coming launch (with focus words in a focus round).
@@ -202,14 +211,24 @@ class PagedArray {
   };
 
   /// Start of a run: every page absent, every slot empty, table uploaded (§4 "Initially,
-  /// we clear the page table").
-  void begin_run(const std::string& label) {
+  /// we clear the page table"); see `keep_resident` for the exceptions. Returns the pages
+  /// uploaded.
+  std::uint64_t begin_run(const std::string& label) {
+    std::uint64_t uploaded = 0;
     if (!keep_resident_) {
       table_.clear();
       for (auto& s : stamps_) s = 0;
+    } else if (slots_ == table_.pages() && size_ > 0 && resident_pages() == 0) {
+      arena_.upload(pool_, 0, host_, size_, (label + "." + name_ + ".page_in").c_str());
+      for (std::uint64_t page = 0; page < slots_; ++page) {
+        table_.entries()[page] = page_entry::resident(std::uint32_t(page));
+        table_.slot_pages()[page] = std::int64_t(page);
+      }
+      uploaded = slots_;
     }
     focus_ = false;
     table_.upload((label + "." + name_ + ".table").c_str());
+    return uploaded;
   }
   /// Turns the focus words on or off for the coming launch; on resets them (a kernel).
   void set_focus(bool on, const std::string& label) {

@@ -110,7 +110,7 @@ class RoundDriver {
     Buffers buffers(arena_, threads, run_label);
     device.launch((run_label + ".status_init").c_str(), blocks_for(threads, FillKernel<std::uint32_t>::block_threads),
                   FillKernel<std::uint32_t>{buffers.status.data, threads, 1u});
-    (arrays.begin_run(run_label), ...);
+    ((stats.pages_uploaded += arrays.begin_run(run_label)), ...);
 
     std::uint64_t active = threads;
     bool focus = false;
