@@ -300,53 +300,53 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
   // The tracer's wide treelets and the build's binary ones, each against the binary
   // in-core walk.
   auto check_layout = [&](const auto& h) {
-  const std::uint64_t slot = least_budget(h);  // the largest segment
-  struct Case {
-    std::uint64_t budget;
-    std::uint64_t batch;
-    bool preload;
-    ooc::ServeOrder order;
-    std::uint32_t deferred;  // large roots a ray may pass over in a round
-  };
-  const auto by_id = ooc::ServeOrder::ascending_id, by_count = ooc::ServeOrder::most_requested;
-  const std::uint32_t most = ooc::max_deferred_treelets;
-  // Budgets in largest segments ("slots"); smaller segments fit more.
-  const std::vector<Case> cases = {{2 * slot + 100, 1u << 20, true, by_id, 8},  // two slots
-                                   {0, 1u << 20, true, by_id, 8},               // everything, preloaded
-                                   {2 * slot, 1u << 20, true, by_id, 0},        // two slots, suspend at the first
-                                   {slot, 999, true, by_id, 1},                 // one slot, batches of 999
-                                   {3 * slot, 1000, true, by_count, most},      // three slots, most requested first
-                                   {5 * slot, 1000, true, by_id, 0},            // five slots, suspend at the first
-                                   {0, 1000, false, by_count, 3}};              // everything, by requests
-  // Every device runs the cases of whole batches; the first runs them all.
-  bool first = true;
-  std::vector<std::uint64_t> rounds(cases.size(), 0);
-  for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
-    ooc::CpuSimtDevice device(options);
-    for (std::size_t k = 0; k < cases.size(); ++k) {
-      const Case& c = cases[k];
-      if (!first && c.batch != (1u << 20)) continue;
-      CAPTURE(options.threads);
-      CAPTURE(options.shuffle);
-      CAPTURE(c.budget);
-      CAPTURE(c.deferred);
-      ooc::TraceStats stats;
-      const std::vector<Hit> got = trace_on(device, h, rays, c.budget, &stats, ooc::TriangleTest::watertight, c.batch,
-                                            c.preload, c.order, c.deferred);
-      bool same = true;
-      for (std::size_t i = 0; i < rays.size(); ++i) same = same && ooc_test::same_hit(expect[i], got[i]);
-      CHECK(same);
-      if (c.budget != 0) CHECK(stats.rounds > stats.batches);
-      if (c.budget == 0 && c.preload) CHECK(stats.rounds == stats.batches);
-      CHECK(stats.segment_bytes_up <= stats.bytes_up);
-      if (first) rounds[k] = stats.rounds;
+    const std::uint64_t slot = least_budget(h);  // the largest segment
+    struct Case {
+      std::uint64_t budget;
+      std::uint64_t batch;
+      bool preload;
+      ooc::ServeOrder order;
+      std::uint32_t deferred;  // large roots a ray may pass over in a round
+    };
+    const auto by_id = ooc::ServeOrder::ascending_id, by_count = ooc::ServeOrder::most_requested;
+    const std::uint32_t most = ooc::max_deferred_treelets;
+    // Budgets in largest segments ("slots"); smaller segments fit more.
+    const std::vector<Case> cases = {{2 * slot + 100, 1u << 20, true, by_id, 8},  // two slots
+                                     {0, 1u << 20, true, by_id, 8},               // everything, preloaded
+                                     {2 * slot, 1u << 20, true, by_id, 0},        // two slots, suspend at the first
+                                     {slot, 999, true, by_id, 1},                 // one slot, batches of 999
+                                     {3 * slot, 1000, true, by_count, most},      // three slots, most requested first
+                                     {5 * slot, 1000, true, by_id, 0},            // five slots, suspend at the first
+                                     {0, 1000, false, by_count, 3}};              // everything, by requests
+    // Every device runs the cases of whole batches; the first runs them all.
+    bool first = true;
+    std::vector<std::uint64_t> rounds(cases.size(), 0);
+    for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
+      ooc::CpuSimtDevice device(options);
+      for (std::size_t k = 0; k < cases.size(); ++k) {
+        const Case& c = cases[k];
+        if (!first && c.batch != (1u << 20)) continue;
+        CAPTURE(options.threads);
+        CAPTURE(options.shuffle);
+        CAPTURE(c.budget);
+        CAPTURE(c.deferred);
+        ooc::TraceStats stats;
+        const std::vector<Hit> got = trace_on(device, h, rays, c.budget, &stats, ooc::TriangleTest::watertight, c.batch,
+                                              c.preload, c.order, c.deferred);
+        bool same = true;
+        for (std::size_t i = 0; i < rays.size(); ++i) same = same && ooc_test::same_hit(expect[i], got[i]);
+        CHECK(same);
+        if (c.budget != 0) CHECK(stats.rounds > stats.batches);
+        if (c.budget == 0 && c.preload) CHECK(stats.rounds == stats.batches);
+        CHECK(stats.segment_bytes_up <= stats.bytes_up);
+        if (first) rounds[k] = stats.rounds;
+      }
+      first = false;
     }
-    first = false;
-  }
-  // With the same budget, passing over missing treelets takes fewer rounds than waiting
-  // at the first (a fixed input: the rounds are deterministic).
-  MESSAGE("two largest segments: ", rounds[0], " rounds passing over up to 8 treelets, ", rounds[2], " waiting at the first");
-  CHECK(rounds[0] < rounds[2]);
+    // With the same budget, passing over missing treelets takes fewer rounds than waiting
+    // at the first (a fixed input: the rounds are deterministic).
+    MESSAGE("two largest segments: ", rounds[0], " rounds passing over up to 8 treelets, ", rounds[2], " waiting at the first");
+    CHECK(rounds[0] < rounds[2]);
   };
   SUBCASE("wide treelets") { check_layout(ooc::widen_hlbvh(binary)); }
   SUBCASE("binary treelets") { check_layout(binary); }

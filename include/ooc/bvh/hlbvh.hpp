@@ -134,6 +134,14 @@ OOC_HD inline TreeletView treelet_view(const std::uint32_t* base, const TreeletS
 /// `treelet_view` under the name every segment layout gives its view (the segment table's).
 OOC_HD inline TreeletView segment_view(const std::uint32_t* base, const TreeletSegment& s) { return treelet_view(base, s); }
 
+/// Bytes of the largest of `segments` (0 for none).
+template <class Segment>
+std::uint64_t largest_bytes(const std::vector<Segment>& segments) {
+  std::uint64_t most = 0;
+  for (const Segment& s : segments) most = s.bytes() > most ? s.bytes() : most;
+  return most;
+}
+
 /// The words of every treelet segment (on 2 MiB pages, and a `resize` that does not
 /// zero-fill: `HostAllocator`).
 using SegmentWords = HostVector<std::uint32_t>;
@@ -163,11 +171,7 @@ struct Hlbvh {
   /// Bytes of the map from sorted positions to scene triangles.
   std::uint64_t id_bytes() const { return 4 * std::uint64_t(triangle_ids.size()); }
   /// Bytes of the largest treelet segment (the least a tracer's segment slot holds).
-  std::uint64_t largest_segment_bytes() const {
-    std::uint64_t most = 0;
-    for (const TreeletSegment& s : treelets) most = s.bytes() > most ? s.bytes() : most;
-    return most;
-  }
+  std::uint64_t largest_segment_bytes() const { return largest_bytes(treelets); }
 };
 
 /// The hierarchy in canonical form (tree.hpp): top nodes and treelets joined, each top

@@ -127,11 +127,7 @@ struct WideHlbvh {
   /// Bytes the tracer holds: the top nodes plus every wide segment.
   std::uint64_t structure_bytes() const { return sizeof(WideNode) * std::uint64_t(top_nodes.size()) + 4 * segments.size(); }
   /// Bytes of the largest segment.
-  std::uint64_t largest_segment_bytes() const {
-    std::uint64_t most = 0;
-    for (const WideTreeletSegment& s : treelets) most = s.bytes() > most ? s.bytes() : most;
-    return most;
-  }
+  std::uint64_t largest_segment_bytes() const { return largest_bytes(treelets); }
 };
 
 namespace detail {
