@@ -93,10 +93,7 @@ ooc::Hlbvh timed_builds(benchmark::State& state, ooc::DeviceArena<Device>& arena
 // The out-of-core build at arena = scene bytes / range(1); 0 = "everything": 8x the scene's
 // bytes, which holds the scene, the sort and stages 1-2 in one piece (stage 3, ~370 arena
 // bytes a triangle a round, still goes in a few rounds). A small arena gets pages (and so
-// large roots) small enough that stage 3's least round fits a quarter of it: a round then
-// holds about four large roots or more, one block each, so that the two workers share
-// them evenly (with two or three a round, one worker waited a third of stage 3; 4M at 1/4:
-// 854 -> 535 ms, the least of six runs).
+// large roots) small enough that stage 3's least round fits half of it.
 void BM_ooc_build(benchmark::State& state) {
   using Device = ooc::CpuSimtDevice;
   const ooc::Scene& scene = scene_of(state.range(0));
@@ -108,7 +105,7 @@ void BM_ooc_build(benchmark::State& state) {
   src.triangles = n;
   src.vertices = scene.vertex_count();
   while (config.page_elements > 256 &&
-         ooc::stage3_min_arena_bytes<Device>(src, config.page_elements, config.page_elements) > arena_bytes / 4)
+         ooc::stage3_min_arena_bytes<Device>(src, config.page_elements, config.page_elements) > arena_bytes / 2)
     config.page_elements /= 2;
   Device device;
   ooc::DeviceArena<Device> arena(device, arena_bytes);

@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "ooc/config.hpp"
+#include "ooc/device/host_copy.hpp"
 #include "ooc/device/kernel.hpp"
 #include "ooc/memory/arena.hpp"
 #include "ooc/memory/fill_kernels.hpp"
@@ -323,16 +324,21 @@ class PagedArray {
       victims.insert(victims.end(), used.begin(), used.end());
     }
     const std::uint64_t n = requests.size() < victims.size() ? requests.size() : victims.size();
+    // The round's pages go up as one batch (a small arena's pages, tens of KiB each, would
+    // otherwise be copied one after another on one thread).
+    copies_.clear();
     for (std::uint64_t k = 0; k < n; ++k) {
       const std::uint64_t page = requests[k], slot = victims[k];
       // Evict: a modified victim was written back before serving, so it is clean.
       const std::int64_t old = slot_pages[slot];
       if (old >= 0) entries[std::uint64_t(old)] = page_entry::absent;
-      arena_.upload(pool_, slot * page_elements_, host_ + page * page_elements_, page_length(page), l.c_str());
+      copies_.push_back(HostToDeviceCopy{pool_.data + slot * page_elements_, host_ + page * page_elements_,
+                                         std::size_t(page_length(page) * sizeof(T))});
       entries[page] = page_entry::resident(std::uint32_t(slot));
       slot_pages[slot] = std::int64_t(page);
       stamps_[slot] = stamp;
     }
+    arena_.upload_batch(copies_.data(), copies_.size(), l.c_str());
     result.served = n;
     return result;
   }
@@ -394,6 +400,7 @@ class PagedArray {
   DeviceSpan<std::uint32_t> requester_{};
   bool focus_ = false;
   bool keep_resident_ = false;
+  std::vector<HostToDeviceCopy> copies_;  // a round's page-ins, kept for their capacity
 };
 
 }  // namespace ooc
