@@ -263,6 +263,12 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
     r.back().v[2] = lo + range;
     roots.push_back(r);
   };
+  using Dedup = ooc::detail::DedupRootVerticesKernel;
+  CHECK(Dedup::numbers_by_table(9 * 1000 - 1, 3 * 1000));  // the first root takes the table,
+  CHECK(!Dedup::numbers_by_table(9 * 1000, 3 * 1000));     // the second the sort
+  CHECK(Dedup::numbers_by_table(0, 3 * 7));
+  CHECK(!Dedup::numbers_by_table(0xFFFFFFFFu, 3 * 300));
+  CHECK(!Dedup::numbers_by_table(0xFFFFFFFFu, 0xFFFFFFFFu));  // range + 1 would wrap
   root_of(1000, 5000, 9 * 1000 - 1);
   root_of(1000, 5000, 9 * 1000);
   root_of(7, 42, 0);
@@ -277,15 +283,14 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
   const std::uint64_t m = vi.size(), corners = 3 * m, n_roots = roots.size();
   auto first_dev = arena.allocate<std::uint32_t>(n_roots + 1);
   auto vi_dev = arena.allocate<ooc::TriangleIndices>(m);
-  auto scratch = arena.allocate<std::uint32_t>(ooc::detail::DedupRootVerticesKernel::scratch_words * corners);
+  auto scratch = arena.allocate<std::uint32_t>(Dedup::scratch_words * corners);
   auto unique = arena.allocate<std::uint32_t>(corners);
   auto local = arena.allocate<std::uint32_t>(corners);
   auto distinct = arena.allocate<std::uint32_t>(n_roots);
   arena.upload(first_dev, first_slot.data(), "first");
   arena.upload(vi_dev, vi.data(), "vi");
   device.launch("dedup", n_roots,
-                ooc::detail::DedupRootVerticesKernel{first_dev.data, vi_dev.data, scratch.data, unique.data, local.data,
-                                                     distinct.data});
+                Dedup{first_dev.data, vi_dev.data, scratch.data, unique.data, local.data, distinct.data});
   std::vector<std::uint32_t> unique_host(corners), local_host(corners), distinct_host(n_roots);
   arena.download(unique_host.data(), unique, "unique");
   arena.download(local_host.data(), local, "local");

@@ -7,6 +7,7 @@
 
 #include <ooc/memory.hpp>
 
+#include <algorithm>
 #include <cstdint>
 #include <random>
 #include <string>
@@ -580,10 +581,14 @@ TEST_CASE("keep_resident: a pool that holds every page starts its first run with
   std::vector<std::uint32_t> idx(s.threads), out(s.threads);
   for (std::uint64_t i = 0; i < s.threads; ++i) idx[i] = std::uint32_t((i * 7919) % s.src_size);
   const std::uint64_t src_pages = s.src_size / s.src_page;
-  Arena arena(device, 4u << 20);
+  std::vector<bool> touched(src_pages, false);
+  for (std::uint32_t i : idx) touched[i / s.src_page] = true;
+  const std::uint64_t touched_pages = std::uint64_t(std::count(touched.begin(), touched.end(), true));
+  REQUIRE(touched_pages < src_pages);
   auto host_src = src;
   for (bool whole : {true, false}) {
     CAPTURE(whole);
+    Arena arena(device, 4u << 20);
     const std::uint64_t slots = whole ? src_pages : src_pages - 1;
     ooc::PagedArray<std::uint32_t, Device> a_src(arena, host_src.data(), host_src.size(), slots, s.src_page, "src");
     a_src.keep_resident(true);
@@ -608,16 +613,22 @@ TEST_CASE("keep_resident: a pool that holds every page starts its first run with
       return st;
     };
     const ooc::PagingStats first = run();
+    const ooc::TrafficCounts src_in = arena.traffic().label("gather.src.page_in");
     if (whole) {
-      // Every src page and the idx page came before the first launch; only out was asked for.
+      // Every src page and the idx page came before the first launch, src in one copy;
+      // only out was asked for.
       CHECK(first.rounds == 2);
       CHECK(first.pages_uploaded == src_pages + 1 + 1);
+      CHECK(src_in.to_device.transfers == 1);
+      CHECK(src_in.to_device.bytes == 4 * s.src_size);
       CHECK(a_src.resident_pages() == src_pages);
     } else {
-      // A pool short of one page starts empty: the first launch only raises requests.
-      CHECK(first.rounds >= 2);
-      CHECK(first.pages_uploaded < src_pages + 2);
-      CHECK(a_src.resident_pages() < src_pages);
+      // A pool short of one page starts empty: the first launch asks for the touched src
+      // pages, the second for out's page, the third completes.
+      CHECK(first.rounds == 3);
+      CHECK(first.pages_uploaded == touched_pages + 1 + 1);
+      CHECK(src_in.to_device.transfers == touched_pages);
+      CHECK(a_src.resident_pages() == touched_pages);
     }
     const ooc::PagingStats again = run();  // kept: only out comes up again
     CHECK(again.pages_uploaded == 1);

@@ -124,11 +124,13 @@ struct PagedGatherKernel {
 /// order to the front of the root's run of `unique`, and `distinct[r]` is their count.
 ///
 /// Two ways give the same numbers. When the root's id range (largest less least, plus one)
-/// fits its scratch, the block marks the ids present in a table over the range, scans the
-/// marks (the range's VH and SVH) and reads each corner's number from the table: one pass
-/// over the corners and two over the range. Otherwise it sorts the ids less the least as
-/// keys, with the corners as values (`block_radix_sort`, in the cache), marks each key
-/// unlike its predecessor (VH) and scans the marks (SVH), as Figure 8 does.
+/// fits its scratch (`numbers_by_table`), the block marks the ids present in a table over
+/// the range, scans the marks (the range's VH and SVH) and reads each corner's number
+/// from the table: two passes over the corners (mark, read) and three over the range
+/// (clear, count, number), against a sort's two to four passes of count and scatter.
+/// Otherwise it sorts the ids less the least as keys, with the corners as values
+/// (`block_radix_sort`, in the cache), marks each key unlike its predecessor (VH) and
+/// scans the marks (SVH), as Figure 8 does.
 struct DedupRootVerticesKernel {
   static constexpr std::uint32_t block_threads = detail::radix_block_threads;  ///< Threads per block.
   /// Shared storage: the sort's counters, the VH scan, each thread's id range.
@@ -140,6 +142,12 @@ struct DedupRootVerticesKernel {
   };
   /// Scratch words a corner: the sort's keys, values and values' double buffer, or the table.
   static constexpr std::uint32_t scratch_words = 3;
+  /// True when a root of `corners` corners whose ids span `range` (largest less least)
+  /// numbers them through the table: its range + 1 words fit the root's scratch (and a
+  /// 32-bit count).
+  OOC_HD static constexpr bool numbers_by_table(std::uint32_t range, std::uint32_t corners) {
+    return range < 0xFFFFFFFFu && std::uint64_t(range) + 1 <= std::uint64_t(scratch_words) * corners;
+  }
   const std::uint32_t* first_slot;  ///< R + 1: root r's triangles are slots [first_slot[r], first_slot[r + 1]).
   const TriangleIndices* vi;        ///< M: each slot's scene vertex ids.
   std::uint32_t* scratch;           ///< 3 * 3M: root r's three words a corner from 9 * first_slot[r].
@@ -170,8 +178,8 @@ struct DedupRootVerticesKernel {
       lo = shared.lo[t] < lo ? shared.lo[t] : lo;
       hi = shared.hi[t] > hi ? shared.hi[t] : hi;
     }
-    const std::uint32_t range = hi - lo;  // the table needs range + 1 words
-    if (std::uint64_t(range) < std::uint64_t(scratch_words) * m)
+    const std::uint32_t range = hi - lo;
+    if (numbers_by_table(range, m))
       number_by_table(block, shared, ids, lo, range + 1, work, r, base, m);
     else
       number_by_sort(block, shared, ids, lo, range, work, r, base, m);

@@ -398,7 +398,7 @@ class CpuSimtDevice {
       bytes += copies[i].bytes;
       largest = copies[i].bytes > largest ? copies[i].bytes : largest;
     }
-    if (n == 1 || worker_threads() < 2 || largest >= parallel_copy_from) {  // each copy split itself
+    if (n == 1 || worker_threads() < 2 || largest >= split_batch_from) {  // each copy split itself
       for (std::size_t i = 0; i < n; ++i) copy(copies[i].device_dst, copies[i].host_src, copies[i].bytes);
     } else {
 #pragma omp parallel for num_threads(worker_threads()) schedule(dynamic, 1)
@@ -448,6 +448,10 @@ class CpuSimtDevice {
   /// chunks of 100 KiB to 1 MiB; split only from 4 MiB, they left one worker waiting
   /// while the other copied.
   static constexpr std::size_t parallel_copy_from = std::size_t(128) << 10;
+  /// Bytes of a batch's largest copy from which the batch's copies are split one after
+  /// another instead of spread whole over the workers: below it, a whole copy a worker
+  /// balances as well (16K-element pages of 12 bytes are 192 KiB each).
+  static constexpr std::size_t split_batch_from = std::size_t(4) << 20;
   void copy(void* dst, const void* src, std::size_t bytes) {
     const int workers = worker_threads();
     if (bytes < parallel_copy_from || workers < 2) {
