@@ -93,6 +93,19 @@ std::vector<std::uint32_t> make_idx(const GatherSetup& s) {
   return idx;
 }
 
+/// One run of `PagedGather` over `threads` threads through `driver`.
+ooc::PagingStats drive_gather(Device& device, ooc::RoundDriver<Device>& driver, std::uint64_t threads,
+                              ooc::PagedArray<std::uint32_t, Device>& a_idx, ooc::PagedArray<std::uint32_t, Device>& a_src,
+                              ooc::PagedArray<std::uint32_t, Device>& a_out) {
+  return driver.run(
+      "gather", threads,
+      [&](const ooc::PagingRound& round) {
+        device.launch(round.label, ooc::blocks_for(threads, PagedGather::block_threads),
+                      PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, threads});
+      },
+      a_src, a_idx, a_out);
+}
+
 GatherResult run_gather(const GatherSetup& s, ooc::PagingConfig config, Device& device) {
   auto src = make_src(s.src_size);
   auto idx = make_idx(s);
@@ -103,13 +116,7 @@ GatherResult run_gather(const GatherSetup& s, ooc::PagingConfig config, Device& 
   ooc::PagedArray<std::uint32_t, Device> a_idx(arena, idx.data(), idx.size(), s.idx_slots, s.small_page, "idx");
   ooc::PagedArray<std::uint32_t, Device> a_out(arena, r.out.data(), r.out.size(), s.out_slots, s.small_page, "out");
   ooc::RoundDriver<Device> driver(arena, config);
-  r.stats = driver.run(
-      "gather", s.threads,
-      [&](const ooc::PagingRound& round) {
-        device.launch(round.label, ooc::blocks_for(s.threads, PagedGather::block_threads),
-                      PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, s.threads});
-      },
-      a_src, a_idx, a_out);
+  r.stats = drive_gather(device, driver, s.threads, a_idx, a_src, a_out);
   r.peak = arena.peak();
   CHECK(arena.peak() <= arena.capacity());
   return r;
@@ -550,13 +557,7 @@ TEST_CASE("keep_resident: a second run over the same pages uploads none, a run o
   auto run = [&]() {
     ooc::PagedArray<std::uint32_t, Device> a_idx(arena, idx.data(), idx.size(), 1, s.small_page, "idx");
     ooc::PagedArray<std::uint32_t, Device> a_out(arena, out.data(), out.size(), 1, s.small_page, "out");
-    const ooc::PagingStats st = driver.run(
-        "gather", s.threads,
-        [&](const ooc::PagingRound& round) {
-          device.launch(round.label, ooc::blocks_for(s.threads, PagedGather::block_threads),
-                        PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, s.threads});
-        },
-        a_src, a_idx, a_out);
+    const ooc::PagingStats st = drive_gather(device, driver, s.threads, a_idx, a_src, a_out);
     for (std::uint64_t i = 0; i < s.threads; ++i) CHECK(out[i] == 3 * src[idx[i]] + 1);
     return st;
   };
@@ -600,13 +601,7 @@ TEST_CASE("keep_resident: a pool that holds every page starts its first run with
     a_idx.keep_resident(true);  // one page in one slot: whole, so it starts in-core too
     auto run = [&]() {
       std::fill(out.begin(), out.end(), 0u);
-      const ooc::PagingStats st = driver.run(
-          "gather", s.threads,
-          [&](const ooc::PagingRound& round) {
-            device.launch(round.label, ooc::blocks_for(s.threads, PagedGather::block_threads),
-                          PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, s.threads});
-          },
-          a_src, a_idx, a_out);
+      const ooc::PagingStats st = drive_gather(device, driver, s.threads, a_idx, a_src, a_out);
       bool same = true;
       for (std::uint64_t i = 0; i < s.threads; ++i) same = same && out[i] == 3 * src[idx[i]] + 1;
       CHECK(same);
