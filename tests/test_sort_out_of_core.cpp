@@ -7,6 +7,7 @@
 #include <numeric>
 #include <random>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <ooc/memory.hpp>
@@ -50,7 +51,11 @@ Result run_sort(const std::vector<std::uint64_t>& input, std::uint64_t capacity,
   Result r;
   r.keys = input;
   r.values.resize(input.size());
-  std::iota(r.values.begin(), r.values.end(), 0u);
+  // Values that are the positions are not read: poison them so that a read shows.
+  if (config.values_are_positions)
+    std::fill(r.values.begin(), r.values.end(), 0xDEADBEEFu);
+  else
+    std::iota(r.values.begin(), r.values.end(), 0u);
   std::vector<std::uint64_t> scratch_keys(input.size());
   std::vector<std::uint32_t> scratch_values(input.size());
   r.stats = ooc::out_of_core_sort(arena, r.keys.data(), r.values.data(), input.size(), scratch_keys.data(),
@@ -190,6 +195,38 @@ TEST_CASE("out-of-core sort with the runs resident equals std::stable_sort, bit-
         CHECK(r.values == reference.values);
       }
     }
+  }
+}
+
+TEST_CASE("out-of-core sort: values that are the positions are numbered on the device, not uploaded") {
+  const auto input = make_keys(Pattern::few_distinct, 100003, 5);
+  const std::uint64_t n = input.size();
+  ooc::OutOfCoreSortConfig config;
+  config.sample_stride = 512;
+  const std::uint64_t least = ooc::out_of_core_sort_min_arena_bytes<Device, std::uint64_t, std::uint32_t>(n, config);
+  const ooc::CpuSimtOptions options = ooc_test::make_device().options();
+  // The least arena (sampled merges), one whose levels merge in-core, one that keeps the
+  // runs resident, and one that sorts a single bucket.
+  for (const auto& [capacity, bucket] : {std::pair{least, 0ull}, std::pair{std::uint64_t(3) << 20, 30000ull},
+                                         std::pair{std::uint64_t(64) << 20, 30000ull},
+                                         std::pair{std::uint64_t(64) << 20, 0ull}}) {
+    CAPTURE(capacity);
+    CAPTURE(bucket);
+    if (bucket != 0) config.bucket_pairs = bucket;
+    config.values_are_positions = false;
+    const Result uploaded = run_sort(input, capacity, config, options);
+    config.values_are_positions = true;
+    const Result numbered = run_sort(input, capacity, config, options);
+    check_against_stable_sort(input, numbered);
+    CHECK(numbered.stats.buckets == uploaded.stats.buckets);
+    CHECK(numbered.stats.resident == uploaded.stats.resident);
+    // Exactly the buckets' values fewer bytes up, in as many fewer copies; the same down.
+    CHECK(numbered.stats.traffic.to_device.bytes == uploaded.stats.traffic.to_device.bytes - 4 * n);
+    CHECK(numbered.stats.traffic.to_device.transfers ==
+          uploaded.stats.traffic.to_device.transfers - uploaded.stats.buckets);
+    CHECK(numbered.stats.traffic.to_host == uploaded.stats.traffic.to_host);
+    config = ooc::OutOfCoreSortConfig{};
+    config.sample_stride = 512;
   }
 }
 

@@ -145,6 +145,9 @@ std::uint64_t largest_bytes(const std::vector<Segment>& segments) {
 /// The words of every treelet segment (on 2 MiB pages, and a `resize` that does not
 /// zero-fill: `HostAllocator`).
 using SegmentWords = HostVector<std::uint32_t>;
+/// The scene triangle at each sorted position (a `HostAllocator` array too: the build's
+/// sort downloads it whole into fresh memory).
+using TriangleIds = HostVector<std::uint32_t>;
 
 /// The built hierarchy on the host.
 struct Hlbvh {
@@ -155,7 +158,7 @@ struct Hlbvh {
   std::vector<NodeLink> top_links;    ///< Top-node links; leaves are `hlbvh_treelet_link` links.
   std::vector<TreeletSegment> treelets;  ///< Treelets by first primitive.
   SegmentWords segments;                 ///< Every treelet's segment, one after the other.
-  std::vector<std::uint32_t> triangle_ids;  ///< Scene triangle at each sorted position (hit reporting).
+  TriangleIds triangle_ids;              ///< Scene triangle at each sorted position (hit reporting).
 
   /// The views of treelet `k` on the host.
   TreeletView treelet(std::uint64_t k) const { return treelet_view(segments.data() + treelets[k].offset, treelets[k]); }

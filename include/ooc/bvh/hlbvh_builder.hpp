@@ -226,12 +226,12 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
   {
     BuildStageFigures s = stage("sort");
     const auto start = std::chrono::steady_clock::now();
-    std::iota(h.triangle_ids.begin(), h.triangle_ids.end(), 0u);
     HostVector<std::uint64_t> scratch_codes(n);
     HostVector<std::uint32_t> scratch_ids(n);
     OutOfCoreSortConfig sort_config;
     sort_config.bucket_pairs = config.sort_bucket_pairs;
     sort_config.sample_stride = p;
+    sort_config.values_are_positions = true;  // the triangle ids start as 0..n-1
     stats.sort = out_of_core_sort(arena, codes.data(), h.triangle_ids.data(), n, scratch_codes.data(),
                                   scratch_ids.data(), sort_config);
     s.seconds = detail::seconds_since(start);

@@ -156,7 +156,7 @@ inline void rebuild_top_sah(Hlbvh& h) {
 
   // Treelet j of the new order is c[j]; its triangles move to the next free positions.
   std::vector<TreeletSegment> treelets(k);
-  std::vector<std::uint32_t> ids(h.triangle_ids.size());
+  TriangleIds ids(h.triangle_ids.size());
   std::uint64_t first = 0;
   for (std::size_t j = 0; j < k; ++j) {
     const TreeletSegment& old = h.treelets[c[j].treelet];

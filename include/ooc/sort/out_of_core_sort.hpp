@@ -27,8 +27,10 @@
 #include <chrono>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "ooc/config.hpp"
@@ -54,6 +56,12 @@ struct OutOfCoreSortConfig {
   /// at 2^26 pairs, arena 1/16: the merge levels a third faster). On a GPU a smaller round
   /// costs a few more launches and copies of the same bytes.
   std::uint64_t round_pairs = 1ull << 18;
+  /// The values are the pairs' input positions (value i is i; an integer type wide enough
+  /// for n - 1): the sort writes them on the device where it would upload them, and never
+  /// reads the caller's `values` (they may be unwritten). The builder sorts triangle
+  /// positions so: it saves the host a pass over n values and the device their upload
+  /// (4 bytes a triangle of the build's traffic).
+  bool values_are_positions = false;
 };
 
 /// What one out-of-core sort did.
@@ -184,6 +192,11 @@ class OutOfCoreSorter {
     OutOfCoreSortStats stats;
     stats.pairs = n;
     if (n == 0) return stats;
+    if constexpr (std::is_integral_v<Value>) {
+      if (config_.values_are_positions && std::uint64_t(n - 1) > std::uint64_t(std::numeric_limits<Value>::max()))
+        throw std::invalid_argument("ooc: out-of-core sort: " + std::to_string(n) +
+                                    " positions do not fit the value type");
+    }
     const TrafficCounts before = arena_.traffic().total();
     // The plan must hold with what is free now, whatever else the caller keeps in the arena.
     const SortPlan p = plan(n, arena_.free_bytes(), config_);
@@ -271,7 +284,7 @@ class OutOfCoreSorter {
     for (std::uint64_t first = 0; first < n; first += bucket_pairs) {
       const std::uint64_t count = std::min(bucket_pairs, n - first);
       arena_.upload(bucket_keys, 0, in_keys + first, count, "sort.bucket");
-      arena_.upload(bucket_values, 0, in_values + first, count, "sort.bucket");
+      load_values(bucket_values, 0, in_values, first, count, "sort.bucket");
       device_radix_sort_pairs(device, bucket_keys.data, bucket_values.data, count, temp.data, temp_bytes);
       extract_samples(bucket_keys, count, first);
       arena_.download(out_keys + first, bucket_keys, 0, count, "sort.bucket");
@@ -294,7 +307,8 @@ class OutOfCoreSorter {
     auto start = std::chrono::steady_clock::now();
     for (std::uint64_t first = 0; first < n; first += bucket_pairs) {
       const std::uint64_t count = std::min(bucket_pairs, n - first);
-      upload_pairs(runs, first, keys + first, values + first, count);
+      arena_.upload(runs.keys, first, keys + first, count, "sort.merge");
+      load_values(runs.values, first, values, first, count, "sort.merge");
       device_radix_sort_pairs(device, runs.keys.data + first, runs.values.data + first, count, temp.data,
                               temp_bytes);
     }
@@ -506,6 +520,23 @@ class OutOfCoreSorter {
     s.keys = scope.template allocate<Key>(count, label);
     s.values = scope.template allocate<Value>(count, label);
     return s;
+  }
+  /// The values of the input's pairs [first, first + count) (`values`: the host's input
+  /// array) into `dst` from `offset`: uploaded, or numbered on the device when they are
+  /// the positions (then `values` is not read, and may be null).
+  void load_values(DeviceSpan<Value> dst, std::uint64_t offset, const Value* values, std::uint64_t first,
+                   std::uint64_t count, const char* label) {
+    if (!config_.values_are_positions) {
+      arena_.upload(dst, offset, values + first, count, label);
+      return;
+    }
+    OOC_ASSERT(offset + count <= dst.size);
+    if constexpr (std::is_integral_v<Value>) {
+      arena_.device().launch("sort.number_pairs", blocks_for(count, NumberPairsKernel<Value>::block_threads),
+                             NumberPairsKernel<Value>{dst.data + offset, count, first});
+    } else {
+      throw std::invalid_argument("ooc: out-of-core sort: values_are_positions needs integer values");
+    }
   }
   void upload_pairs(const PairSpan& dst, std::uint64_t offset, const Key* keys, const Value* values,
                     std::uint64_t count) {

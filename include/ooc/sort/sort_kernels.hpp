@@ -58,6 +58,25 @@ struct NumberSamplesKernel {
   }
 };
 
+/// `values[i] = first_position + i` for i < count: the input positions of a piece of
+/// pairs whose values are their positions (`OutOfCoreSortConfig::values_are_positions`),
+/// written on the device instead of uploaded.
+template <class Value>
+struct NumberPairsKernel {
+  static constexpr std::uint32_t block_threads = 256;
+  Value* values;                 ///< Device values of the piece.
+  std::uint64_t count;           ///< Pairs of the piece.
+  std::uint64_t first_position;  ///< Input position of the piece's first pair.
+
+  template <class Block>
+  OOC_HD void operator()(Block& block, NoShared&) const {
+    block.phase([&](std::uint32_t t) {
+      const std::uint64_t i = block.global_thread(t);
+      if (i < count) values[i] = Value(first_position + i);
+    });
+  }
+};
+
 /// LF of Figure 3: 1 where a merged sample came from the left run, else 0.
 struct LeftFlagsKernel {
   static constexpr std::uint32_t block_threads = 256;

@@ -120,7 +120,7 @@ struct WideHlbvh {
   std::vector<WideNode> top_nodes;     ///< The top tree, BFS order, the root's children first (empty for no triangles).
   std::vector<WideTreeletSegment> treelets;  ///< Treelets by first primitive, as the Hlbvh's.
   SegmentWords segments;                     ///< Every wide segment, one after the other.
-  std::vector<std::uint32_t> triangle_ids;   ///< As `Hlbvh::triangle_ids`.
+  TriangleIds triangle_ids;                  ///< As `Hlbvh::triangle_ids`.
 
   /// The view of treelet `k` on the host.
   WideTreeletView treelet(std::uint64_t k) const { return segment_view(segments.data() + treelets[k].offset, treelets[k]); }
