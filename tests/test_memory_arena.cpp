@@ -12,6 +12,11 @@
 
 #include <algorithm>
 #include <cstdint>
+
+#include <omp.h>
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 #include <random>
 #include <string>
 #include <type_traits>
@@ -122,6 +127,40 @@ TEST_CASE("host vectors keep their elements through growth across the large-page
   v.shrink_to_fit();
   CHECK(std::equal(copy.begin(), copy.end(), oracle.begin(), oracle.end()));
 }
+
+#if defined(__linux__)
+TEST_CASE("touch_host_pages maps every page of a fresh block, from an unaligned start, on 1 and 2 threads") {
+  // mincore reports which pages of a mapping are resident: none of a fresh block, every
+  // page of the touched range after (and no page past the range of a 4 KiB-page block).
+  const std::size_t page = 4096;
+  auto resident = [&](const unsigned char* block, std::size_t pages) {
+    std::vector<unsigned char> in(pages);
+    REQUIRE(::mincore(const_cast<unsigned char*>(block), pages * page, in.data()) == 0);
+    std::vector<bool> out(pages);
+    for (std::size_t i = 0; i < pages; ++i) out[i] = (in[i] & 1) != 0;
+    return out;
+  };
+  const int default_threads = omp_get_max_threads();
+  for (int threads : {1, 2}) {
+    CAPTURE(threads);
+    const std::size_t pages = 3 * ooc::large_page_bytes / page;  // 6 MiB: the parallel path
+    auto* block = static_cast<unsigned char*>(ooc::allocate_large_pages(pages * page));
+    ::madvise(block, pages * page, MADV_NOHUGEPAGE);  // one fault a 4 KiB page, so a page's state is its own
+    CHECK(resident(block, pages) == std::vector<bool>(pages, false));
+    // From 100 bytes into page 1 to 100 bytes into the second-to-last page.
+    const std::size_t from = page + 100, bytes = (pages - 3) * page;
+    omp_set_num_threads(threads);
+    ooc::touch_host_pages(block + from, bytes);
+    const std::vector<bool> after = resident(block, pages);
+    for (std::size_t i = 0; i < pages; ++i) {
+      CAPTURE(i);
+      CHECK(after[i] == (i >= 1 && i <= pages - 2));
+    }
+    ooc::free_large_pages(block, pages * page);
+  }
+  omp_set_num_threads(default_threads);
+}
+#endif
 
 TEST_CASE("arena: random allocations never overlap nor exceed the capacity; frees coalesce") {
   auto device = ooc_test::make_device(1);

@@ -34,6 +34,7 @@
 #include "ooc/bvh/treelet_emission.hpp"
 #include "ooc/bvh/treelet_sah.hpp"
 #include "ooc/memory/arena.hpp"
+#include "ooc/memory/host_allocator.hpp"
 #include "ooc/memory/paged_array.hpp"
 #include "ooc/memory/round_driver.hpp"
 #include "ooc/memory/size.hpp"
@@ -123,6 +124,10 @@ struct HlbvhBuildStats {
 
 namespace detail {
 
+/// Most words of the segments' reserve that stage 3 maps ahead of the round it downloads
+/// (32 MiB: a few tens of small rounds, one parallel pass each; see `touch_host_pages`).
+inline constexpr std::uint64_t segment_touch_ahead_words = std::uint64_t(8) << 20;
+
 inline double seconds_since(std::chrono::steady_clock::time_point start) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
 }
@@ -205,8 +210,12 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     return h;
   }
   // Host arrays that a stage fills whole before anything reads them are not zero-filled.
+  // Both are written whole, by many small downloads when the arena is small: their pages
+  // are mapped first, in parallel (`touch_host_pages`).
   HostVector<std::uint64_t> codes(n);
   h.triangle_ids.resize(n);
+  touch_host_pages(codes.data(), n * sizeof(std::uint64_t));
+  touch_host_pages(h.triangle_ids.data(), n * sizeof(std::uint32_t));
   {
     // Setup: the codes alone (boxes are refit from the local geometry in stage 3b).
     BuildStageFigures s = stage("setup");
@@ -353,6 +362,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     // At most 2c - 1 nodes (8 words each), 3 index words and 3 vertices (9 words) a
     // triangle: reserved (not touched) so the segments never move while they grow.
     h.segments.reserve(28 * n);
+    std::uint64_t touched_words = 0;  // the reserve's words mapped so far
     std::vector<std::uint32_t> first_r, count_r, node_count, round_order, round_ids;
     std::vector<std::uint64_t> segment_offset;
     for (std::uint64_t r0 = 0; r0 < k_roots;) {
@@ -440,6 +450,18 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
                             RefitTreeletsKernel{g.first_slot.data, links.data, levels.data, g.local_indices.data,
                                                 g.local_vertices.data, g.vertex_base.data, offsets.data, out.data});
       const std::uint64_t at = h.segments.size();
+      if (at + words > touched_words) {
+        // Map the room of this round's segments and of the next rounds' (at this round's
+        // words a triangle, at most `segment_touch_ahead_words` ahead) in parallel: a small
+        // round's download alone would fault it a page at a time. Within the reserve.
+        const std::uint64_t done = std::uint64_t(first_r.back()) + count_r.back();
+        const double ahead = double(at + words) / double(done) * double(n - done);
+        const std::uint64_t until = std::min<std::uint64_t>(
+            h.segments.capacity(),
+            at + words + std::min<std::uint64_t>(std::uint64_t(ahead), detail::segment_touch_ahead_words));
+        touch_host_pages(h.segments.data() + touched_words, (until - touched_words) * sizeof(std::uint32_t));
+        touched_words = until;
+      }
       h.segments.resize(at + words);
       arena.download(h.segments.data() + at, out, "stage3b.segments");
       for (std::uint64_t j = 0; j < r; ++j)

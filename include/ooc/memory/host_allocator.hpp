@@ -5,6 +5,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <memory>
 #include <new>
 #include <type_traits>
@@ -69,5 +70,27 @@ struct HostAllocator {
 /// A host array a scene's size (see `HostAllocator`).
 template <class T>
 using HostVector = std::vector<T, HostAllocator<T>>;
+
+/// Bytes from which `touch_host_pages` spreads its work over the OpenMP threads.
+inline constexpr std::size_t parallel_touch_from = std::size_t(4) << 20;
+
+/// Maps the pages of fresh memory [data, data + bytes) now, by writing a zero in every
+/// 4 KiB, from every OpenMP thread, each a contiguous share. Only for memory the caller
+/// will overwrite whole (what was there is lost).
+///
+/// Why: the first write to a page costs its mapping and zero-fill, and on a VM whose host
+/// backs the guest's memory lazily much more (the 2-core CI VM: 300 MiB first written from
+/// one thread in 270-450 ms, from two in 120-165 ms). Arrays that a small arena fills by
+/// many small downloads (1 MiB rounds) take those faults one page at a time, the
+/// copy's other worker waiting on the same 2 MiB page: touched first, they fault in
+/// parallel, and the copies go to mapped memory.
+inline void touch_host_pages(void* data, std::size_t bytes) {
+  constexpr std::size_t page = 4096;
+  unsigned char* const first = static_cast<unsigned char*>(data);
+  const std::int64_t pages = std::int64_t((bytes + page - 1) / page);
+#pragma omp parallel for schedule(static) if (bytes >= parallel_touch_from)
+  for (std::int64_t i = 0; i < pages; ++i) first[std::size_t(i) * page] = 0;
+  if (bytes > 0) first[bytes - 1] = 0;  // the last page, when `data` is not on a page start
+}
 
 }  // namespace ooc

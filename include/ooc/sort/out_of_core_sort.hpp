@@ -38,6 +38,7 @@
 #include "ooc/device/device_scan.hpp"
 #include "ooc/device/kernel.hpp"
 #include "ooc/memory/arena.hpp"
+#include "ooc/memory/host_allocator.hpp"
 #include "ooc/memory/size.hpp"
 #include "ooc/memory/traffic.hpp"
 #include "ooc/sort/merge_by_rank.hpp"
@@ -216,6 +217,12 @@ class OutOfCoreSorter {
 
     ArenaScope<Device> scope(arena_);
     samples_ = scope.template allocate<Key>(blocks_for(n, stride_) + 1, "sort.samples");
+    // The scratch is written whole, by many small downloads when the arena is small:
+    // its pages are mapped first, in parallel (`touch_host_pages`).
+    if (stats.merge_levels > 0) {
+      touch_host_pages(scratch_keys, n * sizeof(Key));
+      touch_host_pages(scratch_values, n * sizeof(Value));
+    }
     // Ping-pong between the caller's arrays and the scratch so that the last level writes
     // the caller's arrays: the buckets go to the caller's arrays after an even number of
     // levels, to the scratch after an odd one.
