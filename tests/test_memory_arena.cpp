@@ -12,16 +12,16 @@
 
 #include <algorithm>
 #include <cstdint>
-
-#include <omp.h>
-#if defined(__linux__)
-#include <sys/mman.h>
-#endif
 #include <random>
 #include <string>
 #include <type_traits>
 #include <utility>
 #include <vector>
+
+#include <omp.h>
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 
 TEST_CASE("page table entries have the bit layout of Figure 1") {
   namespace pe = ooc::page_entry;
@@ -129,9 +129,10 @@ TEST_CASE("host vectors keep their elements through growth across the large-page
 }
 
 #if defined(__linux__)
-TEST_CASE("touch_host_pages maps every page of a fresh block, from an unaligned start, on 1 and 2 threads") {
+TEST_CASE("touch_host_pages maps every page of a fresh block's range and no other, from an unaligned start") {
   // mincore reports which pages of a mapping are resident: none of a fresh block, every
   // page of the touched range after (and no page past the range of a 4 KiB-page block).
+  // With 1 and 2 OpenMP threads (the parallel path itself is not observed here).
   const std::size_t page = 4096;
   auto resident = [&](const unsigned char* block, std::size_t pages) {
     std::vector<unsigned char> in(pages);
@@ -140,11 +141,19 @@ TEST_CASE("touch_host_pages maps every page of a fresh block, from an unaligned 
     for (std::size_t i = 0; i < pages; ++i) out[i] = (in[i] & 1) != 0;
     return out;
   };
-  const int default_threads = omp_get_max_threads();
+  struct Threads {  // the OpenMP default back however the test ends
+    int saved = omp_get_max_threads();
+    ~Threads() { omp_set_num_threads(saved); }
+  } restore;
   for (int threads : {1, 2}) {
     CAPTURE(threads);
     const std::size_t pages = 3 * ooc::large_page_bytes / page;  // 6 MiB: the parallel path
     auto* block = static_cast<unsigned char*>(ooc::allocate_large_pages(pages * page));
+    struct Unmap {
+      unsigned char* block;
+      std::size_t bytes;
+      ~Unmap() { ooc::free_large_pages(block, bytes); }
+    } unmap{block, pages * page};
     ::madvise(block, pages * page, MADV_NOHUGEPAGE);  // one fault a 4 KiB page, so a page's state is its own
     CHECK(resident(block, pages) == std::vector<bool>(pages, false));
     // From 100 bytes into page 1 to 100 bytes into the second-to-last page.
@@ -156,9 +165,7 @@ TEST_CASE("touch_host_pages maps every page of a fresh block, from an unaligned 
       CAPTURE(i);
       CHECK(after[i] == (i >= 1 && i <= pages - 2));
     }
-    ooc::free_large_pages(block, pages * page);
   }
-  omp_set_num_threads(default_threads);
 }
 #endif
 

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <numeric>
 #include <random>
+#include <stdexcept>
 #include <string>
 #include <utility>
 #include <vector>
@@ -199,35 +200,59 @@ TEST_CASE("out-of-core sort with the runs resident equals std::stable_sort, bit-
 }
 
 TEST_CASE("out-of-core sort: values that are the positions are numbered on the device, not uploaded") {
-  const auto input = make_keys(Pattern::few_distinct, 100003, 5);
-  const std::uint64_t n = input.size();
-  ooc::OutOfCoreSortConfig config;
-  config.sample_stride = 512;
-  const std::uint64_t least = ooc::out_of_core_sort_min_arena_bytes<Device, std::uint64_t, std::uint32_t>(n, config);
   const ooc::CpuSimtOptions options = ooc_test::make_device().options();
-  // The least arena (sampled merges), one whose levels merge in-core, one that keeps the
-  // runs resident, and one that sorts a single bucket.
-  for (const auto& [capacity, bucket] : {std::pair{least, 0ull}, std::pair{std::uint64_t(3) << 20, 30000ull},
-                                         std::pair{std::uint64_t(64) << 20, 30000ull},
-                                         std::pair{std::uint64_t(64) << 20, 0ull}}) {
-    CAPTURE(capacity);
-    CAPTURE(bucket);
-    if (bucket != 0) config.bucket_pairs = bucket;
-    config.values_are_positions = false;
-    const Result uploaded = run_sort(input, capacity, config, options);
+  enum class Path { sampled, in_core_merges, resident, one_bucket };
+  struct Case {
+    std::uint64_t n, capacity, bucket;
+    Path path;
+  };
+  const std::uint64_t n = 100003;
+  ooc::OutOfCoreSortConfig base;
+  base.sample_stride = 512;
+  const std::uint64_t least = ooc::out_of_core_sort_min_arena_bytes<Device, std::uint64_t, std::uint32_t>(n, base);
+  for (const Case& c : {Case{n, least, 0, Path::sampled}, Case{n, std::uint64_t(5) << 19, 30000, Path::in_core_merges},
+                        Case{n, std::uint64_t(64) << 20, 30000, Path::resident},
+                        Case{n, std::uint64_t(64) << 20, 0, Path::one_bucket},
+                        Case{1, std::uint64_t(1) << 20, 0, Path::one_bucket}}) {
+    CAPTURE(c.n);
+    CAPTURE(c.capacity);
+    const auto input = make_keys(Pattern::few_distinct, c.n, 5);
+    ooc::OutOfCoreSortConfig config = base;
+    if (c.bucket != 0) config.bucket_pairs = c.bucket;
+    const Result uploaded = run_sort(input, c.capacity, config, options);
     config.values_are_positions = true;
-    const Result numbered = run_sort(input, capacity, config, options);
+    const Result numbered = run_sort(input, c.capacity, config, options);
     check_against_stable_sort(input, numbered);
-    CHECK(numbered.stats.buckets == uploaded.stats.buckets);
-    CHECK(numbered.stats.resident == uploaded.stats.resident);
+    // Each case takes the path it is named for.
+    const ooc::OutOfCoreSortStats& st = numbered.stats;
+    switch (c.path) {
+      case Path::sampled: CHECK(st.sampled_merges > 0); break;
+      case Path::in_core_merges: CHECK((!st.resident && st.in_core_merges > 0 && st.sampled_merges == 0)); break;
+      case Path::resident: CHECK(st.resident); break;
+      case Path::one_bucket: CHECK(st.buckets == 1); break;
+    }
+    CHECK(st.buckets == uploaded.stats.buckets);
+    CHECK(st.resident == uploaded.stats.resident);
     // Exactly the buckets' values fewer bytes up, in as many fewer copies; the same down.
-    CHECK(numbered.stats.traffic.to_device.bytes == uploaded.stats.traffic.to_device.bytes - 4 * n);
-    CHECK(numbered.stats.traffic.to_device.transfers ==
-          uploaded.stats.traffic.to_device.transfers - uploaded.stats.buckets);
-    CHECK(numbered.stats.traffic.to_host == uploaded.stats.traffic.to_host);
-    config = ooc::OutOfCoreSortConfig{};
-    config.sample_stride = 512;
+    CHECK(st.traffic.to_device.bytes == uploaded.stats.traffic.to_device.bytes - 4 * c.n);
+    CHECK(st.traffic.to_device.transfers == uploaded.stats.traffic.to_device.transfers - uploaded.stats.buckets);
+    CHECK(st.traffic.to_host == uploaded.stats.traffic.to_host);
   }
+  // Positions that do not fit the values, and values that are no integers, are refused.
+  auto device = ooc_test::make_device();
+  ooc::DeviceArena<Device> arena(device, std::uint64_t(16) << 20);
+  ooc::OutOfCoreSortConfig config;
+  config.values_are_positions = true;
+  std::vector<std::uint64_t> keys(65537), scratch_keys(65537);
+  std::vector<std::uint16_t> narrow(65537), scratch_narrow(65537);
+  CHECK_THROWS_AS(ooc::out_of_core_sort(arena, keys.data(), narrow.data(), 65537, scratch_keys.data(),
+                                        scratch_narrow.data(), config),
+                  std::invalid_argument);
+  std::vector<float> reals(16), scratch_reals(16);
+  CHECK_THROWS_AS(ooc::out_of_core_sort(arena, keys.data(), reals.data(), 16, scratch_keys.data(),
+                                        scratch_reals.data(), config),
+                  std::invalid_argument);
+  CHECK(arena.used() == 0);
 }
 
 TEST_CASE("out-of-core sort: bit-identical on every device, a too-small arena names the minimum") {

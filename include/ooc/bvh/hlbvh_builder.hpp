@@ -124,8 +124,9 @@ struct HlbvhBuildStats {
 
 namespace detail {
 
-/// Most words of the segments' reserve that stage 3 maps ahead of the round it downloads
+/// Most words of the segments' room that stage 3 maps ahead of the round it downloads
 /// (32 MiB: a few tens of small rounds, one parallel pass each; see `touch_host_pages`).
+/// What the estimate overshoots stays mapped, unused: 32 MiB at most.
 inline constexpr std::uint64_t segment_touch_ahead_words = std::uint64_t(8) << 20;
 
 inline double seconds_since(std::chrono::steady_clock::time_point start) {
@@ -209,9 +210,8 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     if (stats_out != nullptr) *stats_out = stats;
     return h;
   }
-  // Host arrays that a stage fills whole before anything reads them are not zero-filled.
-  // Both are written whole, by many small downloads when the arena is small: their pages
-  // are mapped first, in parallel (`touch_host_pages`).
+  // Host arrays that a stage fills whole before anything reads them are not zero-filled,
+  // but mapped first, in parallel (`touch_host_pages`).
   HostVector<std::uint64_t> codes(n);
   h.triangle_ids.resize(n);
   touch_host_pages(codes.data(), n * sizeof(std::uint64_t));
@@ -360,9 +360,10 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     GeometryPools<Device> pools(arena, src, slots, p);
     const std::uint64_t room = arena.free_bytes();
     // At most 2c - 1 nodes (8 words each), 3 index words and 3 vertices (9 words) a
-    // triangle: reserved (not touched) so the segments never move while they grow.
-    h.segments.reserve(28 * n);
-    std::uint64_t touched_words = 0;  // the reserve's words mapped so far
+    // triangle: the segments' room, sized up front (not written: `HostAllocator`) so that
+    // they never move, and cut to the words used after the last round.
+    h.segments.resize(28 * n);
+    std::uint64_t used_words = 0, touched_words = 0;  // the room's words written, mapped
     std::vector<std::uint32_t> first_r, count_r, node_count, round_order, round_ids;
     std::vector<std::uint64_t> segment_offset;
     for (std::uint64_t r0 = 0; r0 < k_roots;) {
@@ -439,7 +440,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
         seg.triangle_count = count_r[j];
         seg.vertex_count = g.host_vertex_base[j + 1] - g.host_vertex_base[j];
         seg.index_bytes = treelet_index_bytes(seg.vertex_count);
-        seg.offset = h.segments.size() + words;
+        seg.offset = used_words + words;
         segment_offset[j] = words;
         words += seg.words();
       }
@@ -449,21 +450,22 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       arena.device().launch("stage3b.refit", r,
                             RefitTreeletsKernel{g.first_slot.data, links.data, levels.data, g.local_indices.data,
                                                 g.local_vertices.data, g.vertex_base.data, offsets.data, out.data});
-      const std::uint64_t at = h.segments.size();
+      const std::uint64_t at = used_words;
+      if (at + words > h.segments.size()) throw std::logic_error("ooc: build: the segments outgrew their room");
       if (at + words > touched_words) {
-        // Map the room of this round's segments and of the next rounds' (at this round's
-        // words a triangle, at most `segment_touch_ahead_words` ahead) in parallel: a small
-        // round's download alone would fault it a page at a time. Within the reserve.
+        // Map this round's room and the next rounds' (at the words a triangle so far, at
+        // most `segment_touch_ahead_words` ahead) in parallel: a small round's download
+        // alone would fault it a page at a time (`touch_host_pages`).
         const std::uint64_t done = std::uint64_t(first_r.back()) + count_r.back();
         const double ahead = double(at + words) / double(done) * double(n - done);
         const std::uint64_t until = std::min<std::uint64_t>(
-            h.segments.capacity(),
+            h.segments.size(),
             at + words + std::min<std::uint64_t>(std::uint64_t(ahead), detail::segment_touch_ahead_words));
         touch_host_pages(h.segments.data() + touched_words, (until - touched_words) * sizeof(std::uint32_t));
         touched_words = until;
       }
-      h.segments.resize(at + words);
       arena.download(h.segments.data() + at, out, "stage3b.segments");
+      used_words = at + words;
       for (std::uint64_t j = 0; j < r; ++j)
         std::memcpy(&root_boxes[r0 + j], h.segments.data() + h.treelets[r0 + j].offset, sizeof(Aabb));
       s3b.seconds += detail::seconds_since(start);
@@ -471,6 +473,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       ++s3b.rounds;
       r0 = r1;
     }
+    h.segments.resize(used_words);
   }
   recorded.push_back(s3a);
   recorded.push_back(s3b);

@@ -75,8 +75,9 @@ using HostVector = std::vector<T, HostAllocator<T>>;
 inline constexpr std::size_t parallel_touch_from = std::size_t(4) << 20;
 
 /// Maps the pages of fresh memory [data, data + bytes) now, by writing a zero in every
-/// 4 KiB, from every OpenMP thread, each a contiguous share. Only for memory the caller
-/// will overwrite whole (what was there is lost).
+/// 4 KiB: from `parallel_touch_from` bytes up, from the OpenMP threads (their default
+/// count), each a contiguous share. Only for memory the caller will overwrite whole (what
+/// was there is lost).
 ///
 /// Why: the first write to a page costs its mapping and zero-fill, and on a VM whose host
 /// backs the guest's memory lazily much more (the 2-core CI VM: 300 MiB first written from

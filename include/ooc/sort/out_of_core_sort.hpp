@@ -193,8 +193,10 @@ class OutOfCoreSorter {
     OutOfCoreSortStats stats;
     stats.pairs = n;
     if (n == 0) return stats;
-    if constexpr (std::is_integral_v<Value>) {
-      if (config_.values_are_positions && std::uint64_t(n - 1) > std::uint64_t(std::numeric_limits<Value>::max()))
+    if (config_.values_are_positions) {
+      if constexpr (!std::is_integral_v<Value>)
+        throw std::invalid_argument("ooc: out-of-core sort: values_are_positions needs integer values");
+      else if (std::uint64_t(n - 1) > std::uint64_t(std::numeric_limits<Value>::max()))
         throw std::invalid_argument("ooc: out-of-core sort: " + std::to_string(n) +
                                     " positions do not fit the value type");
     }
@@ -217,8 +219,7 @@ class OutOfCoreSorter {
 
     ArenaScope<Device> scope(arena_);
     samples_ = scope.template allocate<Key>(blocks_for(n, stride_) + 1, "sort.samples");
-    // The scratch is written whole, by many small downloads when the arena is small:
-    // its pages are mapped first, in parallel (`touch_host_pages`).
+    // The levels write the scratch whole: mapped first, in parallel (`touch_host_pages`).
     if (stats.merge_levels > 0) {
       touch_host_pages(scratch_keys, n * sizeof(Key));
       touch_host_pages(scratch_values, n * sizeof(Value));
@@ -530,7 +531,7 @@ class OutOfCoreSorter {
   }
   /// The values of the input's pairs [first, first + count) (`values`: the host's input
   /// array) into `dst` from `offset`: uploaded, or numbered on the device when they are
-  /// the positions (then `values` is not read, and may be null).
+  /// the positions (then `values` is not read).
   void load_values(DeviceSpan<Value> dst, std::uint64_t offset, const Value* values, std::uint64_t first,
                    std::uint64_t count, const char* label) {
     if (!config_.values_are_positions) {
@@ -538,12 +539,9 @@ class OutOfCoreSorter {
       return;
     }
     OOC_ASSERT(offset + count <= dst.size);
-    if constexpr (std::is_integral_v<Value>) {
+    if constexpr (std::is_integral_v<Value>)  // (`sort` refused other types)
       arena_.device().launch("sort.number_pairs", blocks_for(count, NumberPairsKernel<Value>::block_threads),
                              NumberPairsKernel<Value>{dst.data + offset, count, first});
-    } else {
-      throw std::invalid_argument("ooc: out-of-core sort: values_are_positions needs integer values");
-    }
   }
   void upload_pairs(const PairSpan& dst, std::uint64_t offset, const Key* keys, const Value* values,
                     std::uint64_t count) {
