@@ -124,9 +124,16 @@ struct HlbvhBuildStats {
 
 namespace detail {
 
-/// Most words of the segments' room that stage 3 maps ahead of the round it downloads
-/// (32 MiB: a few tens of small rounds, one parallel pass each; see `touch_host_pages`).
-/// What the estimate overshoots stays mapped, unused: 32 MiB at most.
+/// Stage-3 rounds whose segments are fewer words than this are small: their download
+/// is mapped ahead (`touch_host_pages`). A larger one goes in one copy split over the
+/// workers, which map their own pages and zero them in cache: touched first, the in-core
+/// build's single 293 MiB download took 40 ms more, its pages zeroed out to memory and
+/// then written again.
+inline constexpr std::uint64_t small_round_words = std::uint64_t(2) << 20;
+/// Most words of the segments' room mapped ahead of a small round (32 MiB, a few tens of
+/// rounds; cold builds at 1/16 of the scene's bytes, 4M triangles: stage 3b 0.36-0.44 s
+/// with 8 MiB ahead, 0.30-0.32 s with 32 MiB). What the estimate overshoots stays mapped,
+/// unused.
 inline constexpr std::uint64_t segment_touch_ahead_words = std::uint64_t(8) << 20;
 
 inline double seconds_since(std::chrono::steady_clock::time_point start) {
@@ -210,12 +217,16 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     if (stats_out != nullptr) *stats_out = stats;
     return h;
   }
-  // Host arrays that a stage fills whole before anything reads them are not zero-filled,
-  // but mapped first, in parallel (`touch_host_pages`).
+  // Host arrays that a stage fills whole before anything reads them are not zero-filled.
+  // An arena that cannot hold them fills them by many small downloads: then they are
+  // mapped first, in parallel (`touch_host_pages`; one copy split over the workers maps
+  // its own pages as it goes, and zeroes them in cache).
   HostVector<std::uint64_t> codes(n);
   h.triangle_ids.resize(n);
-  touch_host_pages(codes.data(), n * sizeof(std::uint64_t));
-  touch_host_pages(h.triangle_ids.data(), n * sizeof(std::uint32_t));
+  if (n * sizeof(std::uint64_t) > arena.free_bytes()) {
+    touch_host_pages(codes.data(), n * sizeof(std::uint64_t));
+    touch_host_pages(h.triangle_ids.data(), n * sizeof(std::uint32_t));
+  }
   {
     // Setup: the codes alone (boxes are refit from the local geometry in stage 3b).
     BuildStageFigures s = stage("setup");
@@ -452,16 +463,17 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
                                                 g.local_vertices.data, g.vertex_base.data, offsets.data, out.data});
       const std::uint64_t at = used_words;
       if (at + words > h.segments.size()) throw std::logic_error("ooc: build: the segments outgrew their room");
-      if (at + words > touched_words) {
-        // Map this round's room and the next rounds' (at the words a triangle so far, at
-        // most `segment_touch_ahead_words` ahead) in parallel: a small round's download
-        // alone would fault it a page at a time (`touch_host_pages`).
+      if (words < detail::small_round_words && at + words > touched_words) {
+        // A small round: map its room and the next rounds' (at the words a triangle so
+        // far, at most `segment_touch_ahead_words` ahead) in parallel, since its download
+        // alone would fault it a page at a time. Never below `at`: written segments.
         const std::uint64_t done = std::uint64_t(first_r.back()) + count_r.back();
         const double ahead = double(at + words) / double(done) * double(n - done);
+        const std::uint64_t from = std::max(touched_words, at);
         const std::uint64_t until = std::min<std::uint64_t>(
             h.segments.size(),
             at + words + std::min<std::uint64_t>(std::uint64_t(ahead), detail::segment_touch_ahead_words));
-        touch_host_pages(h.segments.data() + touched_words, (until - touched_words) * sizeof(std::uint32_t));
+        touch_host_pages(h.segments.data() + from, (until - from) * sizeof(std::uint32_t));
         touched_words = until;
       }
       arena.download(h.segments.data() + at, out, "stage3b.segments");
