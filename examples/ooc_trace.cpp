@@ -399,13 +399,13 @@ int main(int argc, char** argv) {
       tracer_config.triangle_test =
           triangle_test_name == "fast" ? ooc::TriangleTest::fast : ooc::TriangleTest::watertight;
       tracer_config.deferred_treelets = deferred_treelets;
-      // The tracer walks the top tree and treelets 4-wide (trace/wide_bvh.hpp): the build's
+      // The tracer walks the top tree and treelets 8-wide (trace/wide_bvh.hpp): the build's
       // binary form is widened once and dropped, so the host holds one form while rendering.
       const auto widen_start = std::chrono::steady_clock::now();
       const ooc::WideHlbvh wide = ooc::widen_hlbvh(hlbvh);
       hlbvh = ooc::Hlbvh{};
       const double widen_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - widen_start).count();
-      std::printf("  traced 4-wide: %s (%.1f bytes a triangle), widened in %.3f s\n",
+      std::printf("  traced %u-wide: %s (%.1f bytes a triangle), widened in %.3f s\n", unsigned(ooc::wide_lanes),
                   ooc::format_bytes(wide.structure_bytes()).c_str(),
                   n > 0 ? double(wide.structure_bytes()) / double(n) : 0.0, widen_seconds);
       const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(wide);

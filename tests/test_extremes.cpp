@@ -227,7 +227,7 @@ std::vector<Hit> trace_ooc_layout(const Hierarchy& h, const std::vector<Ray>& ra
   return hits;
 }
 
-/// `trace_ooc_layout` on the tracer's 4-wide form of `h`, checked against the same on the
+/// `trace_ooc_layout` on the tracer's 8-wide form of `h`, checked against the same on the
 /// build's binary form (the same bits).
 std::vector<Hit> trace_ooc(const ooc::Hlbvh& h, const std::vector<Ray>& rays) {
   const std::vector<Hit> wide = trace_ooc_layout(ooc::widen_hlbvh(h), rays);

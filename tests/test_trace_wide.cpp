@@ -1,7 +1,7 @@
-// The tracer's 4-wide treelets (trace/wide_bvh.hpp): the collapse keeps the binary tree's
+// The tracer's 8-wide treelets (trace/wide_bvh.hpp): the collapse keeps the binary tree's
 // boxes and leaves (every triangle in exactly one leaf, each lane's box enclosing its
 // subtree's corners, the local geometry word for word, children after their parents), the
-// four-lane box test gives the scalar slab test's bits lane by lane (random and special
+// eight-lane box test gives the scalar slab test's bits lane by lane (random and special
 // values: zero directions, rays in a box's planes, infinite and empty boxes), and the wide
 // walk gives the binary walk's hits bit for bit (the oracle: the binary walk, itself
 // checked against Embree and brute force in test_trace_traversal.cpp).
@@ -206,7 +206,7 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
     }
     // The binary leaves are the wide leaves (fewer when small subtrees become leaves), and
     // the collapse removes most nodes: a binary tree of n leaves has n - 1 inner nodes, a
-    // full 4-wide one (n - 1) / 3.
+    // full 8-wide one (n - 1) / 7.
     if (c.wide_leaf == 1) CHECK(wide_leaves == binary_leaves);
     if (c.wide_leaf > 1) CHECK(2 * wide_leaves < binary_leaves);
     CHECK(2 * wide_nodes < binary_leaves);
@@ -215,7 +215,7 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
   }
 }
 
-TEST_CASE("wide: the four-lane box test gives the scalar slab test's bits lane by lane") {
+TEST_CASE("wide: the eight-lane box test gives the scalar slab test's bits lane by lane") {
   std::mt19937 rng(7);
   std::uniform_real_distribution<float> coord(-4.0f, 4.0f);
   const float inf = __builtin_huge_valf();
@@ -355,14 +355,14 @@ TEST_CASE("wide: the stack need is live lanes - 1 a node plus the most an inner 
   for (std::uint32_t i = 0; i < 40; ++i) path.push_back(node(2, i + 1 < 40 ? i + 1 : 0));
   CHECK(ooc::wide_tree_stack(path.data(), std::uint32_t(path.size()), &height) == 40);
   CHECK(height == 39);
-  // Full nodes need three a level; a leaf-only root needs its lanes - 1.
+  // Nodes of four live lanes need three a level; a leaf-only root needs its lanes - 1.
   std::vector<ooc::WideNode> full = {node(4, 1), node(4, 2), node(3, 0)};
   CHECK(ooc::wide_tree_stack(full.data(), 3, &height) == 3 + 3 + 2);
   CHECK(height == 2);
   const ooc::WideNode leaves = node(4, 0);
   CHECK(ooc::wide_tree_stack(&leaves, 1) == 3);
   // On a built hierarchy: the top stack one more than its tree's need (the pushed-back large
-  // root), the treelets' need at most three a level and at least one.
+  // root), the treelets' need at most wide_lanes - 1 a level and at least one.
   const ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj");
   const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), 1024);
   const ooc::WideHlbvh w = ooc::widen_hlbvh(h);
@@ -374,7 +374,7 @@ TEST_CASE("wide: the stack need is live lanes - 1 a node plus the most an inner 
     const ooc::WideTreeletView v = w.treelet(k);
     std::uint32_t hk = 0;
     const std::uint32_t need = ooc::wide_tree_stack(v.nodes, v.node_count, &hk);
-    CHECK(need <= 3 * (hk + 1));
+    CHECK(need <= (ooc::wide_lanes - 1) * (hk + 1));
     CHECK(need >= hk + 1);
     deepest = std::max(deepest, need);
   }

@@ -1,16 +1,16 @@
 /// \file
-/// The tracer's 4-wide form of an Hlbvh: the binary nodes (bvh/hlbvh.hpp) of its top tree
-/// and of each treelet collapsed into nodes of up to four children whose boxes lie side
-/// by side, one axis side of all four in one 16-byte row, so one ray tests four boxes in
-/// one pass of SIMD lanes (SSE2 on the host; the same rules lane by lane elsewhere).
+/// The tracer's 8-wide form of an Hlbvh: the binary nodes (bvh/hlbvh.hpp) of its top tree
+/// and of each treelet collapsed into nodes of up to eight children whose boxes lie side
+/// by side, one axis side of all eight in one 32-byte row, so one ray tests eight boxes in
+/// two passes of four SIMD lanes (SSE2 on the host; the same rules lane by lane elsewhere).
 ///
 /// Why: the binary walk waits on a node's two boxes and tests them one at a time; on the
 /// bunny a bounce ray tested ~57 boxes at ~45 cycles each, and Embree's own Morton tree
 /// walked wide traced the same rays 2.3-3.3x faster (docs/BENCHMARKS.md, session 12).
 /// The collapse is the usual one for wide BVHs from binary ones: a wide node starts from
 /// a binary node's two children and repeatedly opens the inner child of largest surface
-/// area, until it has four children or only leaves (Wald, Benthin, Boulos, "Getting Rid
-/// of Packets", 2008, and Embree's BVH4 from BVH2 collapse follow the same rule).
+/// area, until it has eight children or only leaves (Wald, Benthin, Boulos, "Getting Rid
+/// of Packets", 2008, and Embree's BVH4 and BVH8 from BVH2 collapse follow the same rule).
 ///
 /// What stays: the boxes are the binary tree's own boxes, tested by the same arithmetic
 /// (`intersect_box`'s operations and order lane by lane, so each lane's decision and
@@ -20,10 +20,10 @@
 /// a wide walk gives the same bits as the binary one: tests check it.
 ///
 /// Segments: a wide treelet is one contiguous run of words like a binary one (nodes, then
-/// the local indices and vertices), paged by the same segment table. A wide node is 128
-/// bytes against a binary node's 32, and there are about a quarter as many (the bottom
-/// levels leave nodes of two or three children): on the bunny with leaf size 1, 33,405
-/// wide nodes (4.28 MB) against 138,846 binary ones (4.44 MB).
+/// the local indices and vertices), paged by the same segment table. A wide node is 256
+/// bytes against a binary node's 32; subtrees of up to three triangles become one leaf
+/// (`WidenConfig::leaf_triangles`), so the wide form takes fewer bytes than the binary
+/// one: on the 4M shelves (leaf size 1), 191 MB against 293 MB.
 #pragma once
 
 #include <cstdint>
@@ -42,8 +42,15 @@
 
 namespace ooc {
 
-/// Children of a wide node.
-inline constexpr std::uint32_t wide_lanes = 4;
+/// Children of a wide node. Eight, not four: on the 4M shelves' bounce rays the in-core
+/// walk ran about a fifth faster (docs/BENCHMARKS.md, session 16), a tree of 8-wide nodes
+/// having about two thirds of the 4-wide tree's levels, and the walk waits on each level's
+/// node coming from memory.
+inline constexpr std::uint32_t wide_lanes = 8;
+/// Lanes of one SIMD register of the host's box test (SSE2): a node is tested in
+/// `wide_lanes / wide_register_lanes` passes.
+inline constexpr std::uint32_t wide_register_lanes = 4;
+static_assert(wide_lanes % wide_register_lanes == 0 && wide_lanes <= 32, "lanes fill whole registers and a 32-bit mask");
 
 /// `WideNode::count` of an unused child lane (its box is empty: no finite ray meets it,
 /// and the walks mask their hits with `WideNode::live_lanes`).
@@ -57,7 +64,7 @@ OOC_HD OOC_FORCE_INLINE std::uint32_t wide_top_entry(std::uint32_t node, std::ui
 /// The top-stack entry of the root (node 0, whose lanes are tested when it is visited).
 inline constexpr std::uint32_t wide_top_root = 0xFFFFFFFFu;
 
-/// A node of up to four children, 128 bytes: `side[0]` the children's lo corners and
+/// A node of up to eight children, 256 bytes: `side[0]` the children's lo corners and
 /// `side[1]` their hi corners, axis by axis, lane by lane; then each child's link as a
 /// binary node's (`NodeLink`: count 0 an inner child whose wide node is `child`, else a
 /// leaf over `count` local triangles from `child`). Unused lanes have an empty box
@@ -81,9 +88,13 @@ struct alignas(16) WideNode {
   /// makes every slab NaN, which the slab test ignores.
   OOC_HD std::uint32_t live_lanes() const {
 #if OOC_BOX_LANES
-    const __m128i empty = _mm_cmpeq_epi32(_mm_load_si128(reinterpret_cast<const __m128i*>(count)),
-                                          _mm_set1_epi32(std::int32_t(wide_empty_lane)));
-    return std::uint32_t(_mm_movemask_ps(_mm_castsi128_ps(empty))) ^ 0xFu;
+    const __m128i empty_lane = _mm_set1_epi32(std::int32_t(wide_empty_lane));
+    std::uint32_t empty = 0;
+    for (std::uint32_t g = 0; g < wide_lanes; g += wide_register_lanes) {
+      const __m128i e = _mm_cmpeq_epi32(_mm_load_si128(reinterpret_cast<const __m128i*>(count + g)), empty_lane);
+      empty |= std::uint32_t(_mm_movemask_ps(_mm_castsi128_ps(e))) << g;
+    }
+    return empty ^ ((1u << wide_lanes) - 1u);
 #else
     std::uint32_t live = 0;
     for (std::uint32_t l = 0; l < wide_lanes; ++l) live |= count[l] != wide_empty_lane ? 1u << l : 0u;
@@ -91,9 +102,9 @@ struct alignas(16) WideNode {
 #endif
   }
 };
-static_assert(sizeof(WideNode) == 128, "a wide node is two 64-byte lines");
+static_assert(sizeof(WideNode) == 32 * wide_lanes, "a wide node is 32 bytes a lane (four 64-byte lines)");
 
-/// A wide treelet's descriptor: 32 words a node.
+/// A wide treelet's descriptor: 64 words a node.
 using WideTreeletSegment = BasicTreeletSegment<sizeof(WideNode) / 4>;
 
 /// A wide treelet segment, wherever it lies: a POD passed by value to kernels.
@@ -111,7 +122,7 @@ OOC_HD inline WideTreeletView segment_view(const std::uint32_t* base, const Wide
   return v;
 }
 
-/// An Hlbvh in the 4-wide form (`widen_hlbvh`): the top tree's nodes wide (a lane of
+/// An Hlbvh in the 8-wide form (`widen_hlbvh`): the top tree's nodes wide (a lane of
 /// count `hlbvh_treelet_link` is a large root, `child` its treelet), each treelet's nodes
 /// wide, each segment starting on a 16-word boundary.
 struct WideHlbvh {
@@ -207,11 +218,13 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
 struct WidenConfig {
   /// A binary subtree of at most this many triangles becomes one wide leaf over its range
   /// (the binary leaves stay leaves whatever their size). Larger leaves trade box tests
-  /// for triangle tests; the hits are the same bits for any value.
-  std::uint32_t leaf_triangles = 1;
+  /// for triangle tests; the hits are the same bits for any value. 3: on the 4M shelves
+  /// (session 16) as fast as 2 and faster than 1 or 4 on bounce and primary rays, with
+  /// 0.68x the bytes of 1 (191 MB against 283 MB; 2: 234 MB, 4: 156 MB).
+  std::uint32_t leaf_triangles = 3;
 };
 
-/// The 4-wide form of `h` (see the file comment): its top tree and each treelet collapsed,
+/// The 8-wide form of `h` (see the file comment): its top tree and each treelet collapsed,
 /// the same triangle ids and local geometry. Host memory: the wide form beside `h` until
 /// the caller drops `h`.
 inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
@@ -353,7 +366,7 @@ OOC_HD OOC_FORCE_INLINE std::uint32_t intersect_wide_scalar(const WideBoxRay& r,
 
 }  // namespace detail
 
-/// `intersect_box` on each of `n`'s four children at once: bit l of the result is set when
+/// `intersect_box` on each of `n`'s eight children, four at once: bit l of the result is set when
 /// the ray's segment [tmin, tmax] meets child l's box, whose entry distance is then
 /// `tnear[l]`. Each lane is computed with `intersect_box`'s operations in its order (a
 /// NaN from 0 * inf ignored the same way: `maxps(x, y)` is `x > y ? x : y`), so the bits
@@ -362,17 +375,22 @@ OOC_HD OOC_FORCE_INLINE std::uint32_t intersect_wide(const WideBoxRay& r, const 
                                                      float tnear[wide_lanes]) {
 #if OOC_BOX_LANES
   constexpr float far_scale = 1.0f + 2.0f * rounding_gamma(3);
-  __m128 tn = _mm_set1_ps(tmin), tf = _mm_set1_ps(tmax);
   const __m128 scale = _mm_set1_ps(far_scale);
-  for (int a = 0; a < 3; ++a) {
-    const __m128 near_plane = _mm_load_ps(n.side[r.near[a]][a]), far_plane = _mm_load_ps(n.side[1 - r.near[a]][a]);
-    const __m128 t0 = _mm_mul_ps(_mm_sub_ps(near_plane, r.origin[a]), r.inverse[a]);
-    const __m128 t1 = _mm_mul_ps(_mm_mul_ps(_mm_sub_ps(far_plane, r.origin[a]), r.inverse[a]), scale);
-    tn = _mm_max_ps(t0, tn);
-    tf = _mm_min_ps(t1, tf);
+  std::uint32_t mask = 0;
+  for (std::uint32_t g = 0; g < wide_lanes; g += wide_register_lanes) {
+    __m128 tn = _mm_set1_ps(tmin), tf = _mm_set1_ps(tmax);
+    for (int a = 0; a < 3; ++a) {
+      const __m128 near_plane = _mm_load_ps(n.side[r.near[a]][a] + g);
+      const __m128 far_plane = _mm_load_ps(n.side[1 - r.near[a]][a] + g);
+      const __m128 t0 = _mm_mul_ps(_mm_sub_ps(near_plane, r.origin[a]), r.inverse[a]);
+      const __m128 t1 = _mm_mul_ps(_mm_mul_ps(_mm_sub_ps(far_plane, r.origin[a]), r.inverse[a]), scale);
+      tn = _mm_max_ps(t0, tn);
+      tf = _mm_min_ps(t1, tf);
+    }
+    _mm_storeu_ps(tnear + g, tn);
+    mask |= std::uint32_t(_mm_movemask_ps(_mm_cmple_ps(tn, tf))) << g;
   }
-  _mm_storeu_ps(tnear, tn);
-  return std::uint32_t(_mm_movemask_ps(_mm_cmple_ps(tn, tf)));
+  return mask;
 #else
   return detail::intersect_wide_scalar(r, n, tmin, tmax, tnear);
 #endif
@@ -422,10 +440,9 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uin
         }
         child = n.child[order[0]];
         count = n.count[order[0]];
-        if (count == 0) {
-          OOC_PREFETCH(v.nodes + child);
-          OOC_PREFETCH(reinterpret_cast<const char*>(v.nodes + child) + 64);
-        }
+        if (count == 0)
+          for (std::uint32_t line = 0; line < sizeof(WideNode); line += 64)
+            OOC_PREFETCH(reinterpret_cast<const char*>(v.nodes + child) + line);
         continue;
       }
     } else {
