@@ -8,9 +8,9 @@
 //             the SAH top and leaves of up to 2 triangles (build_hlbvh; 1 and 0 take the
 //             paper's radix tree, leaf size 1)
 //     tracer  0 = Embree rtcIntersect1 (RTC_BUILD_QUALITY_HIGH, OpenMP over rays)
-//             1 = ooc host in-core (HlbvhInCore over the 4-wide treelets, OpenMP over rays:
+//             1 = ooc host in-core (HlbvhInCore over the 8-wide treelets, OpenMP over rays:
 //                 the traversal alone)
-//             2 = ooc out-of-core tracer (4-wide treelets) on the CPU SIMT device, budget =
+//             2 = ooc out-of-core tracer (8-wide treelets) on the CPU SIMT device, budget =
 //                 every treelet (in-core)
 //             3 = the same at segment budget = 1/4 of the total treelet bytes
 //             4 = the same at 1/16
@@ -67,7 +67,7 @@ struct BenchScene {
   ooc::Scene scene;
   ooc::Camera camera;
   ooc::Hlbvh hlbvh;
-  ooc::WideHlbvh wide;  // hlbvh's treelets 4-wide (what the tracers walk by default)
+  ooc::WideHlbvh wide;  // hlbvh's treelets 8-wide (what the tracers walk by default)
   std::unique_ptr<ooc_test::EmbreeTracer> embree;
   std::vector<ooc::Ray> rays[2];  // primary, bounce
 };

@@ -556,7 +556,7 @@ std::vector<Row> study_scene(const StudyScene& s, const std::vector<Setting>& se
   ooc::DeviceArena<Device> arena(device, arena_bytes);
   // The in-core device tracer: a slot for every treelet, all preloaded; room beside the
   // slots for the top nodes and a batch of the rays (as bench_trace sizes it).
-  // (The tracer walks the 4-wide form of h: its bytes size the pool.)
+  // (The tracer walks the 8-wide form of h: its bytes size the pool.)
   auto tracer_arena_bytes = [](const ooc::WideHlbvh& h) {
     return ooc::HlbvhTracer<Device>::everything_bytes(h) + h.structure_bytes() / 8 + (std::uint64_t(96) << 20);
   };

@@ -1,6 +1,6 @@
 /// \file
 /// The out-of-core closest-hit traversal of §6 on a device: the top nodes uploaded once and
-/// resident for the tracer's life (4-wide by default, trace/wide_bvh.hpp); every treelet a segment of a
+/// resident for the tracer's life (8-wide by default, trace/wide_bvh.hpp); every treelet a segment of a
 /// `SegmentTable` paged into a pool of a byte budget; two stacks per ray, the top
 /// stack kept in device memory across rounds and the treelet stack local to the kernel.
 ///
@@ -164,7 +164,7 @@ struct TraceRoundKernel {
 }  // namespace detail
 
 /// The out-of-core tracer over one hierarchy on one arena (see the file comment):
-/// `Hierarchy` a `WideHlbvh` (the default: the top tree and treelets walked 4-wide,
+/// `Hierarchy` a `WideHlbvh` (the default: the top tree and treelets walked 8-wide,
 /// trace/wide_bvh.hpp) or
 /// an `Hlbvh` (the build's binary layout walked as it is). Both give the same hits, bit
 /// for bit. A hierarchy passed in must outlive the tracer; its resident data stays on the
