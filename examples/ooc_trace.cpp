@@ -166,6 +166,7 @@ int main(int argc, char** argv) {
   std::uint32_t kernel_rows = 0;
   std::string triangle_test_name = "watertight";
   std::uint32_t deferred_treelets = ooc::TracerConfig{}.deferred_treelets;
+  std::uint32_t wide_leaf = ooc::WidenConfig{}.leaf_triangles;
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
       ->capture_default_str();
   app.add_option("--arena", arena_text, "device arena capacity, e.g. 64MiB, 1.5GiB, 4096")->capture_default_str();
@@ -223,6 +224,11 @@ int main(int argc, char** argv) {
                  "missing treelets a ray may pass over a round before it waits (0: wait at the first, as §6 gives it)")
       ->capture_default_str()
       ->check(CLI::Range(0u, ooc::max_deferred_treelets));
+  app.add_option("--wide-leaf", wide_leaf,
+                 "subtrees of up to N triangles become one leaf of the 8-wide form the render walks "
+                 "(larger: fewer bytes, more triangle tests; the same image)")
+      ->capture_default_str()
+      ->check(CLI::Range(1u, 64u));
   app.add_option("--check", check_rays, "trace this many random rays through Embree too and report the agreement");
   app.add_option("--kernels", kernel_rows,
                  "print the N slowest kernels of the build and of the render, from the device's own clocks "
@@ -402,11 +408,13 @@ int main(int argc, char** argv) {
       // The tracer walks the top tree and treelets 8-wide (trace/wide_bvh.hpp): the build's
       // binary form is widened once and dropped, so the host holds one form while rendering.
       const auto widen_start = std::chrono::steady_clock::now();
-      const ooc::WideHlbvh wide = ooc::widen_hlbvh(hlbvh);
+      ooc::WidenConfig widen_config;
+      widen_config.leaf_triangles = wide_leaf;
+      const ooc::WideHlbvh wide = ooc::widen_hlbvh(hlbvh, widen_config);
       hlbvh = ooc::Hlbvh{};
       const double widen_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - widen_start).count();
-      std::printf("  traced %u-wide: %s (%.1f bytes a triangle), widened in %.3f s\n", unsigned(ooc::wide_lanes),
-                  ooc::format_bytes(wide.structure_bytes()).c_str(),
+      std::printf("  traced %u-wide, leaves of up to %u: %s (%.1f bytes a triangle), widened in %.3f s\n",
+                  unsigned(ooc::wide_lanes), unsigned(wide_leaf), ooc::format_bytes(wide.structure_bytes()).c_str(),
                   n > 0 ? double(wide.structure_bytes()) / double(n) : 0.0, widen_seconds);
       const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(wide);
       const std::uint64_t free = arena.free_bytes();
@@ -480,6 +488,7 @@ int main(int argc, char** argv) {
                      {"modeled_transfer_seconds_per_frame", model.seconds(per_frame)},
                      {"resident_bytes", tracer.resident_bytes()},
                      {"traced_structure_bytes", wide.structure_bytes()},
+                     {"wide_leaf_triangles", wide_leaf},
                      {"widen_seconds", widen_seconds},
                      {"segment_budget_bytes", tracer_config.segment_budget_bytes},
                      {"most_resident_treelets", traced.most_resident},
