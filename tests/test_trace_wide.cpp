@@ -13,6 +13,7 @@
 #include <cstring>
 #include <random>
 #include <set>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -181,7 +182,7 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
     std::string spec;
     std::uint64_t threshold;
     std::uint32_t leaf;
-    std::uint32_t wide_leaf = 1;  // WidenConfig::leaf_triangles
+    std::uint32_t wide_leaf = 1;  // WidenConfig::leaf_triangles (the default is 3)
   };
   const std::string bunny = std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj";
   for (const Case& c : {Case{bunny, 2048, 1}, Case{bunny, 16384, 4}, Case{"builtin:soup:triangles=5000", 512, 1},
@@ -321,7 +322,7 @@ TEST_CASE("wide: rays with NaN or infinite components miss, as in the binary wal
   std::uint64_t partial = 0;
   for (std::size_t k = 0; k < w.treelets.size(); ++k) {
     const ooc::WideTreeletView v = w.treelet(k);
-    for (std::uint32_t i = 0; i < v.node_count; ++i) partial += v.nodes[i].live_lanes() != 0xFu ? 1 : 0;
+    for (std::uint32_t i = 0; i < v.node_count; ++i) partial += v.nodes[i].live_lanes() != (1u << ooc::wide_lanes) - 1u ? 1 : 0;
   }
   REQUIRE(partial > 0);
   const float nan = __builtin_nanf(""), inf = __builtin_huge_valf();
@@ -361,6 +362,20 @@ TEST_CASE("wide: the stack need is live lanes - 1 a node plus the most an inner 
   CHECK(height == 2);
   const ooc::WideNode leaves = node(4, 0);
   CHECK(ooc::wide_tree_stack(&leaves, 1) == 3);
+  // Full 8-lane nodes need seven a level.
+  std::vector<ooc::WideNode> wide = {node(8, 1), node(8, 0)};
+  CHECK(ooc::wide_tree_stack(wide.data(), 2, &height) == 7 + 7);
+  CHECK(height == 1);
+  // The tracers refuse a top walk that needs more than the kernels' stack arrays hold,
+  // deferred large roots included, and a treelet walk beyond its capacity.
+  ooc::HlbvhDepths d_edge;
+  d_edge.top_stack = ooc::max_traversal_stack - 8;
+  d_edge.treelet_stack = ooc::max_wide_stack;
+  d_edge.treelet_stack_capacity = ooc::max_wide_stack;
+  CHECK_NOTHROW(ooc::check_stack_depths(d_edge, 8));
+  CHECK_THROWS_AS(ooc::check_stack_depths(d_edge, 9), std::length_error);
+  d_edge.treelet_stack = ooc::max_wide_stack + 1;
+  CHECK_THROWS_AS(ooc::check_stack_depths(d_edge, 0), std::length_error);
   // On a built hierarchy: the top stack one more than its tree's need (the pushed-back large
   // root), the treelets' need at most wide_lanes - 1 a level and at least one.
   const ooc::LoadedScene loaded = ooc::load_scene(std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj");

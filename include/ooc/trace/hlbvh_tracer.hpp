@@ -65,7 +65,8 @@ struct TracerConfig {
   /// suspends at the first, as §6 gives it. Passing over uses each round's resident
   /// treelets fully, so a small budget needs fewer rounds and uploads; hits are the same
   /// bits either way. Costs 4 device bytes a ray each; at most `max_deferred_treelets`,
-  /// and lowered to what the stacks leave beside a top tree deeper than 119 levels.
+  /// and lowered to what the stacks leave beside a top walk that needs more than
+  /// `max_traversal_stack` - 8 entries (`hlbvh_depths`).
   std::uint32_t deferred_treelets = 8;
 };
 

@@ -35,8 +35,11 @@
 namespace ooc {
 
 /// Entries of each per-ray stack array in a kernel (top and treelet): a hierarchy deeper
-/// than this is refused by the tracers' constructors (`check_stack_depths`).
-inline constexpr std::uint32_t max_traversal_stack = 128;
+/// than this is refused by the tracers' constructors (`check_stack_depths`). 192, not
+/// 128: the 8-wide top walk may push up to seven entries a node where the binary walk
+/// pushes one, so its need grows about 2.4 entries a binary level (1M shelves, large
+/// roots of 256 triangles: 50 entries against the binary walk's 21).
+inline constexpr std::uint32_t max_traversal_stack = 192;
 
 /// Entry distance of a stack entry whose box has not been tested yet (tested when popped).
 inline constexpr float untested_entry = -__builtin_huge_valf();

@@ -50,7 +50,7 @@ inline constexpr std::uint32_t wide_lanes = 8;
 /// Lanes of one SIMD register of the host's box test (SSE2): a node is tested in
 /// `wide_lanes / wide_register_lanes` passes.
 inline constexpr std::uint32_t wide_register_lanes = 4;
-static_assert(wide_lanes % wide_register_lanes == 0 && wide_lanes <= 32, "lanes fill whole registers and a 32-bit mask");
+static_assert(wide_lanes % wide_register_lanes == 0 && wide_lanes < 32, "lanes fill whole registers and a 32-bit mask");
 
 /// `WideNode::count` of an unused child lane (its box is empty: no finite ray meets it,
 /// and the walks mask their hits with `WideNode::live_lanes`).
@@ -218,9 +218,9 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
 struct WidenConfig {
   /// A binary subtree of at most this many triangles becomes one wide leaf over its range
   /// (the binary leaves stay leaves whatever their size). Larger leaves trade box tests
-  /// for triangle tests; the hits are the same bits for any value. 3: on the 4M shelves
-  /// (session 16) as fast as 2 and faster than 1 or 4 on bounce and primary rays, with
-  /// 0.68x the bytes of 1 (191 MB against 283 MB; 2: 234 MB, 4: 156 MB).
+  /// for triangle tests; the hits are the same bits for any value. 3: on the 4M shelves'
+  /// bounce rays (session 16, docs/TRACE.md) as fast as 2 and faster than 1 or 4, with
+  /// 0.54x the bytes of 1 (191 MB against 351 MB; 2: 234 MB, 4: 156 MB).
   std::uint32_t leaf_triangles = 3;
 };
 
@@ -234,7 +234,7 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
     detail::widen_binary_tree(h.top_boxes.data(), h.top_links.data(), std::uint32_t(h.top_links.size()), 1, w.top_nodes);
   if (w.top_nodes.size() >= wide_top_root / wide_lanes)
     throw std::length_error("ooc: trace: " + std::to_string(w.top_nodes.size()) +
-                            " wide top nodes exceed the 32-bit top-stack entries (node * 4 + lane)");
+                            " wide top nodes exceed the 32-bit top-stack entries (node * " + std::to_string(wide_lanes) + " + lane)");
   w.triangle_ids = h.triangle_ids;
   w.treelets.resize(h.treelets.size());
   std::vector<std::vector<WideNode>> nodes(h.treelets.size());
