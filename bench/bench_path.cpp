@@ -4,7 +4,9 @@
 // baseline of issue 7 point 6). Both rows go through one function template (OOC TRACER
 // below) on the same device, so they differ only in the tracer.
 //
-//   path_ooc/scene      one frame (one sample per pixel, 512 x 384) per iteration, HlbvhTracer
+//   path_ooc/scene/corners  one frame (one sample per pixel, 512 x 384) per iteration, HlbvhTracer
+//                       over the 8-wide form, its leaves indexed (corners 0) or with their
+//                       corners in place (1, WidenConfig::corners_in_place)
 //   path_embree/scene   the same frame through ooc_test::EmbreeTracer
 //
 // Counters: paths/s (shown as M/s: the issue's Mpaths/s), rays/s over every ray the frame
@@ -19,6 +21,7 @@
 #include <map>
 #include <memory>
 #include <string>
+#include <utility>
 
 #include <ooc/bvh.hpp>
 #include <ooc/device.hpp>
@@ -111,9 +114,21 @@ const ooc::Hlbvh& hlbvh_of(std::int64_t which) {
   return *slot;
 }
 
+// The 8-wide form the tracer walks, its leaves indexed (0) or with their corners in place (1).
+const ooc::WideHlbvh& wide_of(std::int64_t which, std::int64_t corners) {
+  static std::map<std::pair<std::int64_t, std::int64_t>, std::unique_ptr<ooc::WideHlbvh>> forms;
+  auto& slot = forms[{which, corners}];
+  if (!slot) {
+    ooc::WidenConfig config;
+    config.corners_in_place = corners != 0;
+    slot = std::make_unique<ooc::WideHlbvh>(ooc::widen_hlbvh(hlbvh_of(which), config));
+  }
+  return *slot;
+}
+
 void BM_path_ooc(benchmark::State& state) {
   const BenchScene& bench = scene_of(state.range(0));
-  const ooc::Hlbvh& h = hlbvh_of(state.range(0));
+  const ooc::WideHlbvh& h = wide_of(state.range(0), state.range(1));
   ooc::CpuSimtDevice device = make_device();
   ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, arena_bytes);
   ooc::HlbvhTracer<ooc::CpuSimtDevice> tracer(arena, h);  // in-core: a slot for every treelet
@@ -138,7 +153,11 @@ void BM_path_embree(benchmark::State& state) {
 
 }  // namespace
 
-BENCHMARK(BM_path_ooc)->ArgName("scene")->DenseRange(0, 2)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_path_ooc)
+    ->ArgsProduct({{0, 1, 2}, {0, 1}})
+    ->ArgNames({"scene", "corners"})
+    ->Unit(benchmark::kMillisecond)
+    ->UseRealTime();
 BENCHMARK(BM_path_embree)->ArgName("scene")->DenseRange(0, 2)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 BENCHMARK_MAIN();

@@ -19,6 +19,7 @@
 //                    (deferred_treelets = 0, §6 as the paper gives it; 2-6 pass over up to 8)
 //             9 = 1 on the build's binary treelets (HlbvhInCore<Hlbvh>: the A/B of the wide walk)
 //            10 = 2 on the binary treelets (HlbvhTracer<Device, Hlbvh>)
+//            11-14 = 1-4 with the leaves' corners in place (WidenConfig::corners_in_place)
 //     rays    0 = primary (pinhole camera, 512 x 384, pixel centres)
 //             1 = diffuse bounce (from the primary hits, cosine-distributed about the normal)
 //
@@ -68,6 +69,7 @@ struct BenchScene {
   ooc::Camera camera;
   ooc::Hlbvh hlbvh;
   ooc::WideHlbvh wide;  // hlbvh's treelets 8-wide (what the tracers walk by default)
+  ooc::WideHlbvh wide_corners;  // the same with the leaves' corners in place
   std::unique_ptr<ooc_test::EmbreeTracer> embree;
   std::vector<ooc::Ray> rays[2];  // primary, bounce
 };
@@ -122,6 +124,8 @@ const BenchScene& scene_of(std::int64_t which) {
   ooc::WidenConfig widen;
   if (const char* leaf = std::getenv("OOC_WIDE_LEAF")) widen.leaf_triangles = std::uint32_t(std::atoi(leaf));
   s.wide = ooc::widen_hlbvh(s.hlbvh, widen);
+  widen.corners_in_place = true;
+  s.wide_corners = ooc::widen_hlbvh(s.hlbvh, widen);
   s.embree = std::make_unique<ooc_test::EmbreeTracer>(s.scene, threads);
   // Primary rays through the pixel centres; bounce rays from their hits.
   const ooc::CameraFrame frame = ooc::make_camera_frame(s.camera, float(width) / float(height));
@@ -155,7 +159,7 @@ template <class Hierarchy>
 void device_loop(benchmark::State& state, const Hierarchy& h, std::int64_t tracer,
                  const std::vector<ooc::Ray>& rays, std::vector<ooc::Hit>& hits, double& start) {
   using Tracer = ooc::HlbvhTracer<ooc::CpuSimtDevice, Hierarchy>;
-  const bool in_core = tracer == 2 || tracer == 10;
+  const bool in_core = tracer == 2 || tracer == 10 || tracer == 12;
   ooc::CpuSimtOptions options;
   options.threads = threads;
   ooc::CpuSimtDevice device(options);
@@ -163,7 +167,7 @@ void device_loop(benchmark::State& state, const Hierarchy& h, std::int64_t trace
   ooc::TracerConfig config;
   // A budget below the largest segment is raised to it (the bunny's 7 treelets at 1/16).
   const std::uint64_t least = ooc::SegmentTable<ooc::CpuSimtDevice, Hierarchy>::min_budget_bytes(h);
-  const std::uint64_t asked = (tracer == 3 || tracer == 5 || tracer == 7) ? total / 4 : total / 16;
+  const std::uint64_t asked = (tracer == 3 || tracer == 5 || tracer == 7 || tracer == 13) ? total / 4 : total / 16;
   config.serve_order = tracer == 5 || tracer == 6 ? ooc::ServeOrder::most_requested : ooc::ServeOrder::ascending_id;
   if (tracer == 7 || tracer == 8) config.deferred_treelets = 0;
   config.segment_budget_bytes = in_core ? 0 : (asked < least ? least : asked);
@@ -210,7 +214,11 @@ void BM_trace(benchmark::State& state) {
                   : tracer == 7 ? " ooc-budget-1/4-suspend-at-first"
                   : tracer == 8 ? " ooc-budget-1/16-suspend-at-first"
                   : tracer == 9 ? " ooc-host-in-core-binary"
-                                : " ooc-device-in-core-binary"));
+                  : tracer == 10 ? " ooc-device-in-core-binary"
+                  : tracer == 11 ? " ooc-host-in-core-corners"
+                  : tracer == 12 ? " ooc-device-in-core-corners"
+                  : tracer == 13 ? " ooc-budget-1/4-corners"
+                                 : " ooc-budget-1/16-corners"));
   // Embree's rate on the same rays, timed again just before this run: on a shared
   // machine the load drifts, and a ratio is only worth something from one period.
   const double embree = tracer == 0 ? 0.0 : embree_rate(s, rays);
@@ -227,6 +235,10 @@ void BM_trace(benchmark::State& state) {
     in_core_loop(state, ooc::HlbvhInCore(s.hlbvh), rays, hits, start);
   } else if (tracer == 10) {
     device_loop<ooc::Hlbvh>(state, s.hlbvh, tracer, rays, hits, start);
+  } else if (tracer == 11) {
+    in_core_loop(state, ooc::HlbvhInCore(s.wide_corners), rays, hits, start);
+  } else if (tracer >= 12) {
+    device_loop<ooc::WideHlbvh>(state, s.wide_corners, tracer, rays, hits, start);
   } else {
     device_loop<ooc::WideHlbvh>(state, s.wide, tracer, rays, hits, start);
   }
@@ -251,8 +263,8 @@ void BM_trace(benchmark::State& state) {
 }  // namespace
 
 BENCHMARK(BM_trace)
-    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10}, {0, 1}})
-    ->ArgsProduct({{2}, {0, 1, 2, 3, 4, 9}, {0, 1}})
+    ->ArgsProduct({{0, 1}, {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14}, {0, 1}})
+    ->ArgsProduct({{2}, {0, 1, 2, 3, 4, 9, 11}, {0, 1}})
     ->ArgNames({"scene", "tracer", "rays"})
     ->Unit(benchmark::kMillisecond)
     ->UseRealTime()

@@ -167,6 +167,7 @@ int main(int argc, char** argv) {
   std::string triangle_test_name = "watertight";
   std::uint32_t deferred_treelets = ooc::TracerConfig{}.deferred_treelets;
   std::uint32_t wide_leaf = ooc::WidenConfig{}.leaf_triangles;
+  std::string leaf_corners = "auto";
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
       ->capture_default_str();
   app.add_option("--arena", arena_text, "device arena capacity, e.g. 64MiB, 1.5GiB, 4096")->capture_default_str();
@@ -229,6 +230,11 @@ int main(int argc, char** argv) {
                  "(larger: fewer bytes, more triangle tests; the same image)")
       ->capture_default_str()
       ->check(CLI::Range(1u, 64u));
+  app.add_option("--leaf-corners", leaf_corners,
+                 "leaves of the traced form hold their corners in place (faster, 36 bytes a triangle) or index "
+                 "shared vertices (about 12); auto: in place when every treelet then fits the arena (the same image)")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"auto", "in-place", "indexed"}));
   app.add_option("--check", check_rays, "trace this many random rays through Embree too and report the agreement");
   app.add_option("--kernels", kernel_rows,
                  "print the N slowest kernels of the build and of the render, from the device's own clocks "
@@ -410,16 +416,29 @@ int main(int argc, char** argv) {
       const auto widen_start = std::chrono::steady_clock::now();
       ooc::WidenConfig widen_config;
       widen_config.leaf_triangles = wide_leaf;
-      const ooc::WideHlbvh wide = ooc::widen_hlbvh(hlbvh, widen_config);
+      widen_config.corners_in_place = leaf_corners == "in-place";
+      ooc::WideHlbvh wide = ooc::widen_hlbvh(hlbvh, widen_config);
+      // A pool's room for the treelets: every one of them when that leaves a quarter of
+      // the arena for the rays, else three quarters of the arena (they come and go).
+      const std::uint64_t free = arena.free_bytes();
+      if (leaf_corners == "auto") {
+        // The corners in place cost no traffic when every treelet stays resident with them.
+        ooc::WideHlbvh probe;
+        probe.treelets = wide.treelets;
+        for (ooc::WideTreeletSegment& s : probe.treelets) s.index_bytes = 0;
+        if (ooc::HlbvhTracer<Device>::everything_bytes(probe) <= free / 4 * 3) {
+          widen_config.corners_in_place = true;
+          wide = ooc::widen_hlbvh(hlbvh, widen_config);
+        }
+      }
       hlbvh = ooc::Hlbvh{};
       const double widen_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - widen_start).count();
-      std::printf("  traced %u-wide, leaves of up to %u: %s (%.1f bytes a triangle), widened in %.3f s\n",
-                  unsigned(ooc::wide_lanes), unsigned(wide_leaf), ooc::format_bytes(wide.structure_bytes()).c_str(),
+      const char* leaf_form = widen_config.corners_in_place ? "in-place" : "indexed";
+      std::printf("  traced %u-wide, leaves of up to %u (%s): %s (%.1f bytes a triangle), widened in %.3f s\n",
+                  unsigned(ooc::wide_lanes), unsigned(wide_leaf),
+                  widen_config.corners_in_place ? "corners in place" : "indexed corners", ooc::format_bytes(wide.structure_bytes()).c_str(),
                   n > 0 ? double(wide.structure_bytes()) / double(n) : 0.0, widen_seconds);
       const std::uint64_t everything = ooc::HlbvhTracer<Device>::everything_bytes(wide);
-      const std::uint64_t free = arena.free_bytes();
-      // A pool for every treelet when that leaves a quarter of the arena for the rays; else
-      // three quarters of it, and the treelets come and go.
       tracer_config.segment_budget_bytes = everything <= free / 4 * 3 ? everything : free / 4 * 3;
       ooc::HlbvhTracer<Device> tracer(arena, wide, tracer_config);
       ooc::PathTracerConfig path_config;
@@ -489,6 +508,7 @@ int main(int argc, char** argv) {
                      {"resident_bytes", tracer.resident_bytes()},
                      {"traced_structure_bytes", wide.structure_bytes()},
                      {"wide_leaf_triangles", wide_leaf},
+                     {"leaf_corners", leaf_form},
                      {"widen_seconds", widen_seconds},
                      {"segment_budget_bytes", tracer_config.segment_budget_bytes},
                      {"most_resident_treelets", traced.most_resident},

@@ -228,13 +228,21 @@ std::vector<Hit> trace_ooc_layout(const Hierarchy& h, const std::vector<Ray>& ra
 }
 
 /// `trace_ooc_layout` on the tracer's 8-wide form of `h`, checked against the same on the
-/// build's binary form (the same bits).
+/// build's binary form and on the wide form with the leaves' corners in place (the same
+/// bits: the four-lane leaf test hands the extremes' lanes to the scalar test).
 std::vector<Hit> trace_ooc(const ooc::Hlbvh& h, const std::vector<Ray>& rays) {
+  ooc::WidenConfig in_place;
+  in_place.corners_in_place = true;
   const std::vector<Hit> wide = trace_ooc_layout(ooc::widen_hlbvh(h), rays);
+  const std::vector<Hit> corners = trace_ooc_layout(ooc::widen_hlbvh(h, in_place), rays);
   const std::vector<Hit> binary = trace_ooc_layout(h, rays);
-  std::size_t same = 0;
-  for (std::size_t i = 0; i < rays.size(); ++i) same += ooc_test::same_hit(wide[i], binary[i]) ? 1 : 0;
+  std::size_t same = 0, same_corners = 0;
+  for (std::size_t i = 0; i < rays.size(); ++i) {
+    same += ooc_test::same_hit(wide[i], binary[i]) ? 1 : 0;
+    same_corners += ooc_test::same_hit(corners[i], binary[i]) ? 1 : 0;
+  }
   CHECK(same == rays.size());
+  CHECK(same_corners == rays.size());
   return wide;
 }
 

@@ -349,6 +349,11 @@ TEST_CASE("trace: hits are bit-identical for every segment budget, batch size, d
     CHECK(rounds[0] < rounds[2]);
   };
   SUBCASE("wide treelets") { check_layout(ooc::widen_hlbvh(binary)); }
+  SUBCASE("wide treelets, corners in place") {
+    ooc::WidenConfig in_place;
+    in_place.corners_in_place = true;
+    check_layout(ooc::widen_hlbvh(binary, in_place));
+  }
   SUBCASE("binary treelets") { check_layout(binary); }
 }
 

@@ -50,11 +50,22 @@ void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, 
   CHECK(ws.first_primitive == bs.first_primitive);
   CHECK(ws.triangle_count == bs.triangle_count);
   CHECK(reinterpret_cast<std::uintptr_t>(v.nodes) % 16 == 0);
-  // The local geometry, word for word.
-  const std::uint64_t geometry_words = bs.words() - bs.node_words_total();
-  CHECK(ws.words() - ws.node_words_total() == geometry_words);
-  CHECK(std::memcmp(w.segments.data() + ws.offset + ws.node_words_total(),
-                    h.segments.data() + bs.offset + bs.node_words_total(), 4 * geometry_words) == 0);
+  if (v.corners == nullptr) {
+    // The local geometry, word for word.
+    CHECK(ws.geometry_words() == bs.geometry_words());
+    CHECK(std::memcmp(w.segments.data() + ws.offset + ws.node_words_total(),
+                      h.segments.data() + bs.offset + bs.node_words_total(), 4 * bs.geometry_words()) == 0);
+  } else {
+    // The corners in place, 9 words a triangle and the slack (each leaf's checked below).
+    CHECK(ws.index_bytes == 0);
+    CHECK(ws.geometry_words() == 9 * std::uint64_t(bs.triangle_count) + 3);
+    CHECK(v.indices == nullptr);
+  }
+  // Corner c of local triangle i in the leaf over [first, first + count).
+  auto leaf_corner = [&](std::uint32_t first, std::uint32_t count, std::uint32_t i, std::uint32_t c) {
+    return v.corners == nullptr ? v.corner(i, c) : ooc::leaf_corner(v.corners + 9 * std::uint64_t(first), count, i - first, c);
+  };
+  std::uint64_t bad_corner = 0;
   // Lanes: live ones first, each inner child after its parent and named once, each leaf
   // triangle covered once, each box enclosing its subtree's corners.
   std::vector<int> named(v.node_count, 0), covered(v.triangle_count, 0);
@@ -69,7 +80,11 @@ void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, 
   std::vector<ooc::Aabb> under(v.node_count, ooc::Aabb::empty());
   auto grow_leaf = [&](ooc::Aabb& box, std::uint32_t first, std::uint32_t count) {
     for (std::uint32_t i = first; i < first + count; ++i)
-      for (std::uint32_t c = 0; c < 3; ++c) box.grow(v.corner(i, c));
+      for (std::uint32_t c = 0; c < 3; ++c) {
+        const ooc::Vec3f p = leaf_corner(first, count, i, c), q = b.corner(i, c);
+        bad_corner += std::memcmp(&p, &q, sizeof p) != 0 ? 1 : 0;
+        box.grow(p);
+      }
   };
   for (std::uint32_t i = v.node_count; i-- > 0;) {
     const ooc::WideNode& n = v.nodes[i];
@@ -107,6 +122,7 @@ void check_treelet(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, std::size_t k, 
     // Two or more children, unless the treelet's root is a leaf (one lane).
     few_lanes += (live < 2 && !(i == 0 && !b.links[0].is_inner())) ? 1 : 0;
   }
+  CHECK(bad_corner == 0);
   CHECK(bad_order == 0);
   CHECK(bad_empty == 0);
   CHECK(n_live_lanes_match(v));
@@ -183,17 +199,22 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
     std::uint64_t threshold;
     std::uint32_t leaf;
     std::uint32_t wide_leaf = 1;  // WidenConfig::leaf_triangles (the default is 3)
+    bool corners_in_place = false;
   };
   const std::string bunny = std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj";
   for (const Case& c : {Case{bunny, 2048, 1}, Case{bunny, 16384, 4}, Case{"builtin:soup:triangles=5000", 512, 1},
-                        Case{"builtin:shelves:copies=1:shelves=1", 4096, 1}, Case{bunny, 2048, 1, 3}}) {
+                        Case{"builtin:shelves:copies=1:shelves=1", 4096, 1}, Case{bunny, 2048, 1, 3},
+                        Case{bunny, 2048, 1, 3, true}, Case{bunny, 16384, 4, 1, true},
+                        Case{"builtin:soup:triangles=5000", 512, 1, 8, true}}) {
     CAPTURE(c.spec);
     CAPTURE(c.leaf);
     CAPTURE(c.wide_leaf);
+    CAPTURE(c.corners_in_place);
     const ooc::LoadedScene loaded = ooc::load_scene(c.spec);
     const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), c.threshold, c.leaf);
     ooc::WidenConfig widen;
     widen.leaf_triangles = c.wide_leaf;
+    widen.corners_in_place = c.corners_in_place;
     const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
     REQUIRE(w.treelets.size() == h.treelets.size());
     CHECK(w.triangle_ids == h.triangle_ids);
@@ -281,14 +302,18 @@ TEST_CASE("wide: the wide walk gives the binary walk's hits bit for bit") {
     for (std::uint32_t leaf : {1u, 4u}) {
       CAPTURE(leaf);
       const ooc::Hlbvh h = ooc_test::build_hlbvh(view, 1024, leaf);
-      ooc::WidenConfig widen;
-      widen.leaf_triangles = leaf == 1 ? 1 : 8;  // subtrees of up to 8 as one leaf
-      const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
       std::vector<Ray> rays = ooc_test::scene_rays(view, loaded.scene.bounds(), 5000, 11 + leaf);
-      for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
-        const Agreement a = compare_walks(h, w, rays, test);
-        CHECK(a.same == rays.size());
-        CHECK(a.hits > rays.size() / 4);
+      for (bool in_place : {false, true}) {
+        CAPTURE(in_place);
+        ooc::WidenConfig widen;
+        widen.leaf_triangles = leaf == 1 ? 1 : 8;  // subtrees of up to 8 as one leaf
+        widen.corners_in_place = in_place;
+        const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
+        for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
+          const Agreement a = compare_walks(h, w, rays, test);
+          CHECK(a.same == rays.size());
+          CHECK(a.hits > rays.size() / 4);
+        }
       }
     }
   }
@@ -297,7 +322,6 @@ TEST_CASE("wide: the wide walk gives the binary walk's hits bit for bit") {
   const ooc_test::Mesh m = ooc_test::icosphere(3, 2.0f, {1.0f, 0.5f, -0.25f});
   const ooc::Scene scene = ooc_test::mesh_scene(m);
   const ooc::Hlbvh h = ooc_test::build_hlbvh(scene.view(), 256);
-  const ooc::WideHlbvh w = ooc::widen_hlbvh(h);
   std::vector<Ray> rays;
   const ooc::Vec3f o{1.0f, 0.5f, -0.25f};
   for (const ooc::Vec3f& v : m.vertices) rays.push_back(Ray{o, 0.0f, {v.x - o.x, v.y - o.y, v.z - o.z}, 1e30f});
@@ -307,9 +331,14 @@ TEST_CASE("wide: the wide walk gives the binary walk's hits bit for bit") {
       (axis == 0 ? d.x : axis == 1 ? d.y : d.z) = sign;
       for (const ooc::Vec3f& v : m.vertices) rays.push_back(Ray{v, 0.0f, d, 1e30f});
     }
-  const Agreement a = compare_walks(h, w, rays, ooc::TriangleTest::watertight);
-  CHECK(a.same == rays.size());
-  CHECK(a.hits > rays.size() / 2);
+  for (bool in_place : {false, true}) {
+    CAPTURE(in_place);
+    ooc::WidenConfig widen;
+    widen.corners_in_place = in_place;
+    const Agreement a = compare_walks(h, ooc::widen_hlbvh(h, widen), rays, ooc::TriangleTest::watertight);
+    CHECK(a.same == rays.size());
+    CHECK(a.hits > rays.size() / 2);
+  }
 }
 
 TEST_CASE("wide: rays with NaN or infinite components miss, as in the binary walk, without touching unused lanes") {
@@ -394,4 +423,74 @@ TEST_CASE("wide: the stack need is live lanes - 1 a node plus the most an inner 
     deepest = std::max(deepest, need);
   }
   CHECK(d.treelet_stack == deepest);
+}
+
+TEST_CASE("wide: a leaf with its corners in place keeps the scalar loop's hit, four lanes at a time") {
+  // The oracle: `intersect_leaf` over the same triangles indexed, the loop the indexed
+  // leaves run. Leaves of 1 to 9 triangles (one to three groups of lanes), fans sharing a
+  // vertex and edges (equal t, the tie-break), flat triangles, scales whose edge functions
+  // overflow or underflow and a far offset whose t cancels (the lanes the scalar test
+  // decides), and a best hit already found (the cull and the tie at its t).
+  std::mt19937 rng(23);
+  std::uniform_real_distribution<float> unit(-1.0f, 1.0f);
+  const float scales[] = {1.0f, 1e25f, 1e-25f, 1.0f};
+  std::uint64_t trials = 0, differ = 0, hits = 0, ties = 0, scaled_hits[4] = {0, 0, 0, 0};
+  for (int trial = 0; trial < 40000; ++trial) {
+    const int kind = trial % 4;
+    const float scale = scales[kind];
+    const ooc::Vec3f offset = kind == 3 ? ooc::Vec3f{1e6f, -2e6f, 5e5f} : ooc::Vec3f{0.0f, 0.0f, 0.0f};
+    auto point = [&] { return ooc::Vec3f{unit(rng) * scale + offset.x, unit(rng) * scale + offset.y, unit(rng) * scale + offset.z}; };
+    const std::uint32_t count = 1 + rng() % 9;
+    const bool fan = trial % 3 == 0;
+    std::vector<ooc::Vec3f> vertices;
+    std::vector<std::uint32_t> indices;
+    const ooc::Vec3f hub = point();
+    for (std::uint32_t i = 0; i < count; ++i) {
+      const ooc::Vec3f a = fan ? hub : point(), b = point();
+      const ooc::Vec3f c = (trial % 17 == 0) ? b : point();  // some flat triangles
+      for (const ooc::Vec3f& p : {a, b, c}) {
+        indices.push_back(std::uint32_t(vertices.size()));
+        vertices.push_back(p);
+      }
+    }
+    const ooc::TreeletGeometry indexed{indices.data(), vertices.data(), count, std::uint32_t(vertices.size()), 4};
+    std::vector<float> block(ooc::treelet_corner_words(count));
+    ooc::write_leaf_corners(block.data(), count, [&](std::uint32_t i, std::uint32_t j) { return indexed.corner(i, j); });
+    // A ray from a random point at a corner, an edge's midpoint or a random point of the leaf.
+    const ooc::Vec3f o = point();
+    const std::uint32_t tri = rng() % count;
+    const ooc::Vec3f a = indexed.corner(tri, 0), b = indexed.corner(tri, 1);
+    ooc::Vec3f target = trial % 5 == 0 ? a : trial % 5 == 1 ? ooc::Vec3f{(a.x + b.x) / 2, (a.y + b.y) / 2, (a.z + b.z) / 2} : point();
+    const Ray ray{o, 0.0f, {target.x - o.x, target.y - o.y, target.z - o.z}, __builtin_huge_valf()};
+    if (ray.direction.x == 0.0f && ray.direction.y == 0.0f && ray.direction.z == 0.0f) continue;
+    const ooc::RayPrecomputed r = ooc::precompute_ray(ray);
+    for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
+      Hit start = ooc::miss_hit(ray.tmax);
+      if (trial % 7 == 0) {  // a hit found before this leaf, at a triangle's own t sometimes
+        Hit first_pass = start;
+        ooc::intersect_leaf<ooc::TriangleTest::watertight>(indexed, 100, 0, count, r, 0.0f, first_pass);
+        start.t = first_pass.hit() && trial % 2 == 0 ? first_pass.t : 1.5f;
+        start.triangle = 100 + count / 2;
+      }
+      Hit loop = start, lanes = start;
+      const std::uint32_t first = 100;  // sorted position of the leaf's first triangle
+      if (test == ooc::TriangleTest::watertight) {
+        ooc::intersect_leaf<ooc::TriangleTest::watertight>(indexed, first, 0, count, r, 0.0f, loop);
+        ooc::intersect_leaf_corners<ooc::TriangleTest::watertight>(block.data(), first, count, r, 0.0f, lanes);
+      } else {
+        ooc::intersect_leaf<ooc::TriangleTest::fast>(indexed, first, 0, count, r, 0.0f, loop);
+        ooc::intersect_leaf_corners<ooc::TriangleTest::fast>(block.data(), first, count, r, 0.0f, lanes);
+      }
+      ++trials;
+      differ += ooc_test::same_hit(loop, lanes) ? 0 : 1;
+      const bool found = loop.triangle != start.triangle;
+      hits += found ? 1 : 0;
+      ties += found && loop.t == start.t ? 1 : 0;
+      scaled_hits[kind] += found ? 1 : 0;
+    }
+  }
+  CHECK(differ == 0);
+  CHECK(hits > trials / 10);
+  CHECK(ties > 0);
+  for (std::uint64_t h : scaled_hits) CHECK(h > 100);  // every scale hits, the extremes included
 }

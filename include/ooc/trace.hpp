@@ -10,6 +10,7 @@
 #include "ooc/trace/hlbvh_tracer.hpp"
 #include "ooc/trace/image.hpp"
 #include "ooc/trace/intersect.hpp"
+#include "ooc/trace/leaf_corners.hpp"
 #include "ooc/trace/path_tracer.hpp"
 #include "ooc/trace/random.hpp"
 #include "ooc/trace/ray.hpp"

@@ -59,10 +59,16 @@ OOC_HD inline std::uint64_t treelet_index_words(std::uint64_t triangles, std::ui
   return (3 * triangles * index_bytes + 3) / 4;
 }
 
+/// Words of `triangles` triangles' corners stored in place of indices and vertices (9
+/// floats a triangle), plus 3 words of slack so that a four-lane load from the last
+/// triangle's row stays inside the segment (trace/leaf_corners.hpp).
+OOC_HD inline std::uint64_t treelet_corner_words(std::uint64_t triangles) { return 9 * triangles + 3; }
+
 /// Where a treelet lives in a run of segment words and what it holds. The segment is
 /// `words()` 32-bit words from `offset`: its nodes (`NodeWords` words each), local
 /// indices (3 a triangle, 16- or 32-bit, into the segment's vertices), vertices (3 floats
-/// each). The build's layout has 32-byte nodes (`TreeletSegment`: 6 words of box, 2 of
+/// each); or, with `index_bytes` 0, its nodes and its triangles' corners in place
+/// (`treelet_corner_words`: a tracer's layout, never the build's). The build's layout has 32-byte nodes (`TreeletSegment`: 6 words of box, 2 of
 /// link); a tracer may lay the same geometry out beside nodes of another width
 /// (trace/wide_bvh.hpp).
 template <std::uint32_t NodeWords>
@@ -73,14 +79,18 @@ struct BasicTreeletSegment {
   std::uint32_t node_count = 0;       ///< Nodes (for 32-byte nodes at most 2 triangles - 1).
   std::uint32_t triangle_count = 0;   ///< Triangles (the large root's primitive count).
   std::uint32_t vertex_count = 0;     ///< Distinct vertices its triangles use.
-  std::uint32_t index_bytes = 4;      ///< 2 or 4: `treelet_index_bytes(vertex_count)`.
+  std::uint32_t index_bytes = 4;      ///< 2 or 4: `treelet_index_bytes(vertex_count)`; 0: corners in place.
 
   /// Words of the nodes.
   OOC_HD std::uint64_t node_words_total() const { return std::uint64_t(NodeWords) * node_count; }
   /// Words of the local indices.
-  OOC_HD std::uint64_t index_words() const { return treelet_index_words(triangle_count, index_bytes); }
+  OOC_HD std::uint64_t index_words() const { return index_bytes == 0 ? 0 : treelet_index_words(triangle_count, index_bytes); }
+  /// Words of the geometry after the nodes: indices and vertices, or the corners in place.
+  OOC_HD std::uint64_t geometry_words() const {
+    return index_bytes == 0 ? treelet_corner_words(triangle_count) : index_words() + 3 * std::uint64_t(vertex_count);
+  }
   /// Words of the segment.
-  OOC_HD std::uint64_t words() const { return node_words_total() + index_words() + 3 * std::uint64_t(vertex_count); }
+  OOC_HD std::uint64_t words() const { return node_words_total() + geometry_words(); }
   /// Bytes of the segment.
   OOC_HD std::uint64_t bytes() const { return 4 * words(); }
 };

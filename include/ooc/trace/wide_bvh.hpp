@@ -37,6 +37,7 @@
 #include "ooc/config.hpp"
 #include "ooc/scene/box_lanes.hpp"
 #include "ooc/trace/intersect.hpp"
+#include "ooc/trace/leaf_corners.hpp"
 #include "ooc/trace/ray.hpp"
 #include "ooc/trace/traverse.hpp"
 
@@ -107,18 +108,24 @@ static_assert(sizeof(WideNode) == 32 * wide_lanes, "a wide node is 32 bytes a la
 /// A wide treelet's descriptor: 64 words a node.
 using WideTreeletSegment = BasicTreeletSegment<sizeof(WideNode) / 4>;
 
-/// A wide treelet segment, wherever it lies: a POD passed by value to kernels.
+/// A wide treelet segment, wherever it lies: a POD passed by value to kernels. Its leaves
+/// read either the local indices and vertices (`TreeletGeometry`) or, when `corners` is
+/// set, the corners in place (trace/leaf_corners.hpp; the indices and vertices then null).
 struct WideTreeletView : TreeletGeometry {
   const WideNode* nodes;     ///< node_count nodes, BFS order, the root's children first.
   std::uint32_t node_count;  ///< Nodes.
+  const float* corners;      ///< The corner block, or null for indexed leaves.
 };
 
 /// The view of a wide segment whose first word is at `base` (16-byte aligned).
 OOC_HD inline WideTreeletView segment_view(const std::uint32_t* base, const WideTreeletSegment& s) {
   WideTreeletView v;
-  static_cast<TreeletGeometry&>(v) = treelet_geometry(base, s);
+  const bool in_place = s.index_bytes == 0;
+  static_cast<TreeletGeometry&>(v) = in_place ? TreeletGeometry{nullptr, nullptr, s.triangle_count, s.vertex_count, 0}
+                                              : treelet_geometry(base, s);
   v.nodes = reinterpret_cast<const WideNode*>(base);
   v.node_count = s.node_count;
+  v.corners = in_place ? reinterpret_cast<const float*>(base + s.node_words_total()) : nullptr;
   return v;
 }
 
@@ -222,6 +229,10 @@ struct WidenConfig {
   /// bounce rays (session 16, docs/TRACE.md) as fast as 2 and faster than 1 or 4, with
   /// 0.54x the bytes of 1 (191 MB against 351 MB; 2: 234 MB, 4: 156 MB).
   std::uint32_t leaf_triangles = 3;
+  /// Leaves hold their triangles' corners in place of local indices and vertices
+  /// (trace/leaf_corners.hpp): one dependent load fewer a leaf and four triangles tested
+  /// at once, for 36 bytes a triangle against about 12. The hits are the same bits.
+  bool corners_in_place = false;
 };
 
 /// The 8-wide form of `h` (see the file comment): its top tree and each treelet collapsed,
@@ -249,7 +260,7 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
     ws.node_count = std::uint32_t(nodes[k].size());
     ws.triangle_count = s.triangle_count;
     ws.vertex_count = s.vertex_count;
-    ws.index_bytes = s.index_bytes;
+    ws.index_bytes = config.corners_in_place ? 0 : s.index_bytes;
     words += (ws.words() + 15) / 16 * 16;
   }
   w.segments.resize(words);
@@ -258,8 +269,22 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
     const WideTreeletSegment& ws = w.treelets[k];
     std::uint32_t* out = w.segments.data() + ws.offset;
     std::memcpy(out, nodes[k].data(), sizeof(WideNode) * nodes[k].size());
-    const std::uint64_t geometry_words = s.words() - s.node_words_total();
-    std::memcpy(out + ws.node_words_total(), h.segments.data() + s.offset + s.node_words_total(), 4 * geometry_words);
+    std::uint32_t* geometry = out + ws.node_words_total();
+    if (config.corners_in_place) {
+      // Each leaf lane's triangles, at word 9 first of the block (every triangle is in one leaf).
+      const TreeletView v = h.treelet(k);
+      auto* corners = reinterpret_cast<float*>(geometry);
+      for (const WideNode& n : nodes[k])
+        for (std::uint32_t l = 0; l < wide_lanes; ++l) {
+          if (n.count[l] == 0 || n.count[l] == wide_empty_lane) continue;
+          const std::uint32_t first = n.child[l];
+          write_leaf_corners(corners + 9 * std::uint64_t(first), n.count[l],
+                             [&](std::uint32_t i, std::uint32_t j) { return v.corner(first + i, j); });
+        }
+      std::memset(corners + 9 * std::uint64_t(s.triangle_count), 0, 4 * (ws.geometry_words() - 9 * std::uint64_t(s.triangle_count)));
+    } else {
+      std::memcpy(geometry, h.segments.data() + s.offset + s.node_words_total(), 4 * s.geometry_words());
+    }
     std::memset(out + ws.words(), 0, 4 * ((ws.words() + 15) / 16 * 16 - ws.words()));
     std::vector<WideNode>().swap(nodes[k]);
   }
@@ -445,6 +470,8 @@ OOC_HD OOC_FORCE_INLINE void traverse_treelet(const WideTreeletView& v, std::uin
             OOC_PREFETCH(reinterpret_cast<const char*>(v.nodes + child) + line);
         continue;
       }
+    } else if (v.corners != nullptr) {
+      intersect_leaf_corners<Test>(v.corners + 9 * std::uint64_t(child), first + child, count, r, tmin, best);
     } else {
       intersect_leaf<Test>(v, first, child, count, r, tmin, best);
     }
