@@ -428,6 +428,7 @@ int main(int argc, char** argv) {
         for (ooc::WideTreeletSegment& s : probe.treelets) s.index_bytes = 0;
         if (ooc::HlbvhTracer<Device>::everything_bytes(probe) <= free / 4 * 3) {
           widen_config.corners_in_place = true;
+          wide = ooc::WideHlbvh{};  // one wide form on the host at a time
           wide = ooc::widen_hlbvh(hlbvh, widen_config);
         }
       }

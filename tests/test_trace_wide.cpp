@@ -428,20 +428,23 @@ TEST_CASE("wide: the stack need is live lanes - 1 a node plus the most an inner 
 TEST_CASE("wide: a leaf with its corners in place keeps the scalar loop's hit, four lanes at a time") {
   // The oracle: `intersect_leaf` over the same triangles indexed, the loop the indexed
   // leaves run. Leaves of 1 to 9 triangles (one to three groups of lanes), fans sharing a
-  // vertex and edges (equal t, the tie-break), flat triangles, scales whose edge functions
-  // overflow or underflow and a far offset whose t cancels (the lanes the scalar test
-  // decides), and a best hit already found (the cull and the tie at its t).
+  // vertex and edges (equal t, the tie-break), flat triangles, the lanes the scalar test
+  // decides (scales whose edge functions overflow, 1e25, or underflow to zero, 1e-25, or
+  // to subnormals, 1e-19; one whose det overflows so that t is not finite, 1e19; a far
+  // offset whose t cancels), a best hit already found (the cull and the tie at its t),
+  // and a tmin above 0 (the range's lower end).
   std::mt19937 rng(23);
   std::uniform_real_distribution<float> unit(-1.0f, 1.0f);
-  const float scales[] = {1.0f, 1e25f, 1e-25f, 1.0f};
-  std::uint64_t trials = 0, differ = 0, hits = 0, ties = 0, scaled_hits[4] = {0, 0, 0, 0};
-  for (int trial = 0; trial < 40000; ++trial) {
-    const int kind = trial % 4;
+  const float scales[] = {1.0f, 1e25f, 1e-25f, 1.0f, 1e19f, 1e-19f};
+  std::uint64_t trials = 0, differ = 0, hits = 0, ties = 0, scaled_hits[6] = {0, 0, 0, 0, 0, 0};
+  for (int trial = 0; trial < 60000; ++trial) {
+    const int kind = trial % 6;
     const float scale = scales[kind];
     const ooc::Vec3f offset = kind == 3 ? ooc::Vec3f{1e6f, -2e6f, 5e5f} : ooc::Vec3f{0.0f, 0.0f, 0.0f};
     auto point = [&] { return ooc::Vec3f{unit(rng) * scale + offset.x, unit(rng) * scale + offset.y, unit(rng) * scale + offset.z}; };
     const std::uint32_t count = 1 + rng() % 9;
-    const bool fan = trial % 3 == 0;
+    const int variant = (trial / 6) % 3;  // independent of the scale
+    const bool fan = variant == 0;
     std::vector<ooc::Vec3f> vertices;
     std::vector<std::uint32_t> indices;
     const ooc::Vec3f hub = point();
@@ -461,25 +464,26 @@ TEST_CASE("wide: a leaf with its corners in place keeps the scalar loop's hit, f
     const std::uint32_t tri = rng() % count;
     const ooc::Vec3f a = indexed.corner(tri, 0), b = indexed.corner(tri, 1);
     ooc::Vec3f target = trial % 5 == 0 ? a : trial % 5 == 1 ? ooc::Vec3f{(a.x + b.x) / 2, (a.y + b.y) / 2, (a.z + b.z) / 2} : point();
-    const Ray ray{o, 0.0f, {target.x - o.x, target.y - o.y, target.z - o.z}, __builtin_huge_valf()};
+    const float tmin = variant == 1 ? 0.5f : 0.0f;  // the target at t = 1
+    const Ray ray{o, tmin, {target.x - o.x, target.y - o.y, target.z - o.z}, __builtin_huge_valf()};
     if (ray.direction.x == 0.0f && ray.direction.y == 0.0f && ray.direction.z == 0.0f) continue;
     const ooc::RayPrecomputed r = ooc::precompute_ray(ray);
     for (ooc::TriangleTest test : {ooc::TriangleTest::watertight, ooc::TriangleTest::fast}) {
       Hit start = ooc::miss_hit(ray.tmax);
       if (trial % 7 == 0) {  // a hit found before this leaf, at a triangle's own t sometimes
         Hit first_pass = start;
-        ooc::intersect_leaf<ooc::TriangleTest::watertight>(indexed, 100, 0, count, r, 0.0f, first_pass);
-        start.t = first_pass.hit() && trial % 2 == 0 ? first_pass.t : 1.5f;
+        ooc::intersect_leaf<ooc::TriangleTest::watertight>(indexed, 100, 0, count, r, tmin, first_pass);
+        start.t = first_pass.hit() && (trial / 7) % 2 == 0 ? first_pass.t : 1.5f;
         start.triangle = 100 + count / 2;
       }
       Hit loop = start, lanes = start;
       const std::uint32_t first = 100;  // sorted position of the leaf's first triangle
       if (test == ooc::TriangleTest::watertight) {
-        ooc::intersect_leaf<ooc::TriangleTest::watertight>(indexed, first, 0, count, r, 0.0f, loop);
-        ooc::intersect_leaf_corners<ooc::TriangleTest::watertight>(block.data(), first, count, r, 0.0f, lanes);
+        ooc::intersect_leaf<ooc::TriangleTest::watertight>(indexed, first, 0, count, r, tmin, loop);
+        ooc::intersect_leaf_corners<ooc::TriangleTest::watertight>(block.data(), first, count, r, tmin, lanes);
       } else {
-        ooc::intersect_leaf<ooc::TriangleTest::fast>(indexed, first, 0, count, r, 0.0f, loop);
-        ooc::intersect_leaf_corners<ooc::TriangleTest::fast>(block.data(), first, count, r, 0.0f, lanes);
+        ooc::intersect_leaf<ooc::TriangleTest::fast>(indexed, first, 0, count, r, tmin, loop);
+        ooc::intersect_leaf_corners<ooc::TriangleTest::fast>(block.data(), first, count, r, tmin, lanes);
       }
       ++trials;
       differ += ooc_test::same_hit(loop, lanes) ? 0 : 1;

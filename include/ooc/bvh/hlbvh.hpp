@@ -104,10 +104,11 @@ struct TreeletGeometry {
   const Vec3f* vertices;          ///< The treelet's vertices.
   std::uint32_t triangle_count;   ///< Triangles.
   std::uint32_t vertex_count;     ///< Vertices.
-  std::uint32_t index_bytes;      ///< 2 or 4.
+  std::uint32_t index_bytes;      ///< 2 or 4 (0: a segment with its corners in place, which has neither).
 
   /// Local vertex index of corner `c` of local triangle `t`.
   OOC_HD std::uint32_t index(std::uint32_t t, std::uint32_t c) const {
+    OOC_ASSERT(index_bytes != 0);
     const std::uint64_t k = 3 * std::uint64_t(t) + c;
     return index_bytes == 2 ? std::uint32_t(static_cast<const std::uint16_t*>(indices)[k])
                             : static_cast<const std::uint32_t*>(indices)[k];

@@ -80,11 +80,14 @@ OOC_HD OOC_FORCE_INLINE void intersect_leaf_corner_triangle(const float* leaf, s
 /// Tests the `count` triangles of the leaf whose block starts at `leaf` (its first triangle
 /// at sorted position `first`) and keeps the closest in `best`, as `intersect_leaf` does for
 /// an indexed leaf. Each group of four is tested against the best t at its start: a
-/// triangle beyond a closer hit found in the same group loses to it anyway.
+/// triangle beyond a closer hit found in the same group loses to it anyway. A build that
+/// may fuse multiplies and adds (`__FMA__`: -march=native and the like, where GCC and clang
+/// contract by default) runs the scalar loop: fused lanes would round differently from the
+/// scalar test that indexed leaves run, and the two forms' images would differ.
 template <TriangleTest Test>
 OOC_HD OOC_FORCE_INLINE void intersect_leaf_corners(const float* leaf, std::uint32_t first, std::uint32_t count,
                                                     const RayPrecomputed& r, float tmin, Hit& best) {
-#if OOC_BOX_LANES
+#if OOC_BOX_LANES && !defined(__FMA__)
   if (Test == TriangleTest::watertight) {
     const WatertightRay& w = r.tri;
     const __m128 ox = _mm_set1_ps(w.origin.x), oy = _mm_set1_ps(w.origin.y), oz = _mm_set1_ps(w.origin.z);

@@ -15,12 +15,14 @@
 /// What stays: the boxes are the binary tree's own boxes, tested by the same arithmetic
 /// (`intersect_box`'s operations and order lane by lane, so each lane's decision and
 /// entry distance are the scalar test's bits), and the leaves are the binary leaves'
-/// triangle ranges over the same local geometry (copied word for word). The closest hit
-/// is the minimum of (t, sorted position) over the triangles a ray hits (traverse.hpp), so
-/// a wide walk gives the same bits as the binary one: tests check it.
+/// triangle ranges over the same local geometry (copied word for word, or with the
+/// corners in place: trace/leaf_corners.hpp, whose lanes are the scalar test's bits). The
+/// closest hit is the minimum of (t, sorted position) over the triangles a ray hits
+/// (traverse.hpp), so a wide walk gives the same bits as the binary one: tests check it.
 ///
 /// Segments: a wide treelet is one contiguous run of words like a binary one (nodes, then
-/// the local indices and vertices), paged by the same segment table. A wide node is 256
+/// the local indices and vertices, or the corners in place), paged by the same segment
+/// table. A wide node is 256
 /// bytes against a binary node's 32; subtrees of up to three triangles become one leaf
 /// (`WidenConfig::leaf_triangles`), so the wide form takes fewer bytes than the binary
 /// one: on the 4M shelves (leaf size 1), 191 MB against 293 MB.
