@@ -68,9 +68,9 @@ OOC_HD inline std::uint64_t treelet_corner_words(std::uint64_t triangles) { retu
 /// `words()` 32-bit words from `offset`: its nodes (`NodeWords` words each), local
 /// indices (3 a triangle, 16- or 32-bit, into the segment's vertices), vertices (3 floats
 /// each); or, with `index_bytes` 0, its nodes and its triangles' corners in place
-/// (`treelet_corner_words`: a tracer's layout, never the build's). The build's layout has 32-byte nodes (`TreeletSegment`: 6 words of box, 2 of
-/// link); a tracer may lay the same geometry out beside nodes of another width
-/// (trace/wide_bvh.hpp).
+/// (`treelet_corner_words`: a tracer's layout, never the build's). The build's layout has
+/// 32-byte nodes (`TreeletSegment`: 6 words of box, 2 of link); a tracer may lay the same
+/// geometry out beside nodes of another width (trace/wide_bvh.hpp).
 template <std::uint32_t NodeWords>
 struct BasicTreeletSegment {
   static constexpr std::uint32_t node_words = NodeWords;  ///< Words of one node.

@@ -54,29 +54,6 @@ inline void write_leaf_corners(float* leaf, std::uint32_t count, Corner&& corner
     }
 }
 
-namespace detail {
-
-/// The scalar test of triangle `i` of a leaf (`position` its sorted position) against
-/// [tmin, tmax]; keeps it in `best` when closer.
-template <TriangleTest Test>
-OOC_HD OOC_FORCE_INLINE void intersect_leaf_corner_triangle(const float* leaf, std::uint32_t count, std::uint32_t i,
-                                                            std::uint32_t position, const RayPrecomputed& r, float tmin,
-                                                            float tmax, Hit& best) {
-  const Vec3f a = leaf_corner(leaf, count, i, 0), b = leaf_corner(leaf, count, i, 1), c = leaf_corner(leaf, count, i, 2);
-  TriangleHit h;
-  const bool hit = Test == TriangleTest::watertight ? intersect_triangle_watertight(r.tri, a, b, c, tmin, tmax, h)
-                                                    : intersect_triangle_fast(r.box.origin, r.direction, a, b, c, tmin, tmax, h);
-  if (hit && closer_hit(h.t, position, best)) {
-    best.t = h.t;
-    best.u = h.u;
-    best.v = h.v;
-    best.triangle = position;
-    best.normal = triangle_normal(a, b, c);
-  }
-}
-
-}  // namespace detail
-
 /// Tests the `count` triangles of the leaf whose block starts at `leaf` (its first triangle
 /// at sorted position `first`) and keeps the closest in `best`, as `intersect_leaf` does for
 /// an indexed leaf. Each group of four is tested against the best t at its start: a
@@ -157,14 +134,16 @@ OOC_HD OOC_FORCE_INLINE void intersect_leaf_corners(const float* leaf, std::uint
       }
       for (; scalar != 0; scalar &= scalar - 1) {
         const std::uint32_t i = g + count_trailing_zeros32(std::uint32_t(scalar));
-        detail::intersect_leaf_corner_triangle<Test>(leaf, count, i, first + i, r, tmin, tmax, best);
+        intersect_candidate<Test>(leaf_corner(leaf, count, i, 0), leaf_corner(leaf, count, i, 1),
+                                  leaf_corner(leaf, count, i, 2), first + i, r, tmin, tmax, best);
       }
     }
     return;
   }
 #endif
   for (std::uint32_t i = 0; i < count; ++i)
-    detail::intersect_leaf_corner_triangle<Test>(leaf, count, i, first + i, r, tmin, best.t, best);
+    intersect_candidate<Test>(leaf_corner(leaf, count, i, 0), leaf_corner(leaf, count, i, 1),
+                              leaf_corner(leaf, count, i, 2), first + i, r, tmin, best.t, best);
 }
 
 }  // namespace ooc

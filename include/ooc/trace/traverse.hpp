@@ -178,25 +178,31 @@ OOC_HD OOC_FORCE_INLINE bool descend_nearer(const Aabb* boxes, const NodeLink* l
   return false;
 }
 
+/// Tests triangle (a, b, c), sorted position `position`, against [tmin, tmax] and keeps it
+/// in `best` when closer.
+template <TriangleTest Test>
+OOC_HD OOC_FORCE_INLINE void intersect_candidate(const Vec3f& a, const Vec3f& b, const Vec3f& c, std::uint32_t position,
+                                                 const RayPrecomputed& r, float tmin, float tmax, Hit& best) {
+  TriangleHit h;
+  const bool hit = Test == TriangleTest::watertight
+                       ? intersect_triangle_watertight(r.tri, a, b, c, tmin, tmax, h)
+                       : intersect_triangle_fast(r.box.origin, r.direction, a, b, c, tmin, tmax, h);
+  if (hit && closer_hit(h.t, position, best)) {
+    best.t = h.t;
+    best.u = h.u;
+    best.v = h.v;
+    best.triangle = position;
+    best.normal = triangle_normal(a, b, c);
+  }
+}
+
 /// Tests the `count` triangles of leaf from local triangle `begin` of `g` (whose first
 /// triangle is sorted position `first`) and keeps the closest in `best`.
 template <TriangleTest Test>
 OOC_HD OOC_FORCE_INLINE void intersect_leaf(const TreeletGeometry& g, std::uint32_t first, std::uint32_t begin,
                                             std::uint32_t count, const RayPrecomputed& r, float tmin, Hit& best) {
-  for (std::uint32_t i = begin, end = begin + count; i < end; ++i) {
-    const Vec3f a = g.corner(i, 0), b = g.corner(i, 1), c = g.corner(i, 2);
-    TriangleHit h;
-    const bool hit = Test == TriangleTest::watertight
-                         ? intersect_triangle_watertight(r.tri, a, b, c, tmin, best.t, h)
-                         : intersect_triangle_fast(r.box.origin, r.direction, a, b, c, tmin, best.t, h);
-    if (hit && closer_hit(h.t, first + i, best)) {
-      best.t = h.t;
-      best.u = h.u;
-      best.v = h.v;
-      best.triangle = first + i;
-      best.normal = triangle_normal(a, b, c);
-    }
-  }
+  for (std::uint32_t i = begin, end = begin + count; i < end; ++i)
+    intersect_candidate<Test>(g.corner(i, 0), g.corner(i, 1), g.corner(i, 2), first + i, r, tmin, best.t, best);
 }
 
 /// Walks treelet `v` (whose first triangle is sorted position `first`) from its root for
