@@ -93,3 +93,25 @@ TEST_CASE("boxes: box_union equals growing the empty box by both boxes, for boxe
   CHECK(same_bits(ooc::detail::box_union_scalar(ooc::Aabb::empty(), x), x));
   CHECK(same_bits(ooc::detail::box_union_scalar(x, ooc::Aabb::empty()), x));
 }
+
+#if OOC_BOX_LANES
+TEST_CASE("boxes: store_box writes the box of two lanes as to_box does, and nothing beside it") {
+  using namespace ooc::box_lanes;
+  const std::vector<float> v = awkward(false);
+  std::mt19937 rng(11);
+  std::uniform_int_distribution<int> pick(0, int(v.size()) - 1);
+  for (int k = 0; k < 1000; ++k) {
+    float x[8];
+    for (float& f : x) f = v[std::size_t(pick(rng))];
+    const __m128 lo = _mm_setr_ps(x[0], x[1], x[2], x[3]), hi = _mm_setr_ps(x[4], x[5], x[6], x[7]);
+    ooc::Aabb boxes[3];
+    std::memset(boxes, 0xA5, sizeof boxes);
+    store_box(boxes[1], lo, hi);
+    CHECK(same_bits(boxes[1], to_box(lo, hi)));
+    ooc::Aabb guard;
+    std::memset(&guard, 0xA5, sizeof guard);
+    CHECK(same_bits(boxes[0], guard));
+    CHECK(same_bits(boxes[2], guard));
+  }
+}
+#endif

@@ -283,6 +283,28 @@ struct RefitTreeletsKernel {
         const ThreadShare s = share(t, last - first);
         for (std::uint64_t i = first + s.begin; i < first + s.end; ++i) {
           const NodeLink link = ln[i];
+#if OOC_BOX_LANES
+          // `box_union` and `corner_box` kept in registers, the box stored once.
+          using namespace box_lanes;
+          __m128 lo, hi;
+          if (link.is_inner()) {
+            const Aabb* child = boxes + link.index;
+            lo = union_lo(load_lo(child[0]), load_lo(child[1]));
+            hi = union_hi(load_hi(child[0]), load_hi(child[1]));
+          } else {
+            const std::uint32_t* c = indices + 3 * std::uint64_t(link.index);
+            __m128 p0 = load_point(vertices[c[0]]), p1 = load_point(vertices[c[1]]), p2 = load_point(vertices[c[2]]);
+            lo = corner_lo(p0, p1, p2);
+            hi = corner_hi(p0, p1, p2);
+            for (std::uint32_t k = 1; k < link.count; ++k) {
+              c += 3;
+              p0 = load_point(vertices[c[0]]), p1 = load_point(vertices[c[1]]), p2 = load_point(vertices[c[2]]);
+              lo = union_lo(lo, corner_lo(p0, p1, p2));
+              hi = union_hi(hi, corner_hi(p0, p1, p2));
+            }
+          }
+          store_box(boxes[i], lo, hi);
+#else
           Aabb box;
           if (link.is_inner()) {
             box = box_union(boxes[link.index], boxes[link.index + 1]);
@@ -295,6 +317,7 @@ struct RefitTreeletsKernel {
             }
           }
           boxes[i] = box;
+#endif
         }
       });
     }

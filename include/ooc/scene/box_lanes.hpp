@@ -48,6 +48,14 @@ inline Aabb to_box(__m128 lo, __m128 hi) {
   return Aabb{{l[0], l[1], l[2]}, {h[0], h[1], h[2]}};
 }
 
+/// Writes the box of sides `lo` and `hi` (first three lanes of each) to `b` in two stores
+/// within its 24 bytes, without `to_box`'s trip through memory.
+inline void store_box(Aabb& b, __m128 lo, __m128 hi) {
+  const __m128 z_x = _mm_shuffle_ps(lo, hi, _MM_SHUFFLE(0, 0, 2, 2));                // lo.z lo.z hi.x hi.x
+  _mm_storeu_ps(&b.lo.x, _mm_shuffle_ps(lo, z_x, _MM_SHUFFLE(2, 0, 1, 0)));            // lo.x lo.y lo.z hi.x
+  _mm_storel_pi(reinterpret_cast<__m64*>(&b.hi.y), _mm_shuffle_ps(hi, hi, _MM_SHUFFLE(3, 3, 2, 1)));  // hi.y hi.z
+}
+
 inline __m128 sign_mask() { return _mm_castsi128_ps(_mm_set1_epi32(std::int32_t(0x80000000u))); }
 /// Lanes whose bits are exactly `bits` (all ones there).
 inline __m128 bits_equal(__m128 v, std::uint32_t bits) {
