@@ -74,17 +74,20 @@ struct BenchScene {
   std::vector<ooc::Ray> rays[2];  // primary, bounce
 };
 
+// Embree's rays a second on `rays`, as ours are taken: the mean over the frames of at
+// least a quarter of a second, after one frame to warm the caches.
 double embree_rate(const BenchScene& s, const std::vector<ooc::Ray>& rays) {
   std::vector<ooc::Hit> hits(rays.size());
   s.embree->trace(rays.data(), hits.data(), rays.size());  // warm
-  double best = 0;
-  for (int rep = 0; rep < 3; ++rep) {
-    const double start = omp_get_wtime();
+  const double start = omp_get_wtime();
+  std::uint64_t frames = 0;
+  double elapsed = 0;
+  do {
     s.embree->trace(rays.data(), hits.data(), rays.size());
-    const double rate = double(rays.size()) / (omp_get_wtime() - start);
-    best = rate > best ? rate : best;
-  }
-  return best;
+    ++frames;
+    elapsed = omp_get_wtime() - start;
+  } while (elapsed < 0.25);
+  return double(rays.size()) * double(frames) / elapsed;
 }
 
 const BenchScene& scene_of(std::int64_t which) {
@@ -242,6 +245,8 @@ void BM_trace(benchmark::State& state) {
   } else {
     device_loop<ooc::WideHlbvh>(state, s.wide, tracer, rays, hits, start);
   }
+  // The timed frames end here: the check below is no part of them.
+  const double own = double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start);
   if (tracer != 0 && tracer != 9) {
     // Every ooc tracer's hits are the binary host walk's bits (trace/wide_bvh.hpp).
     const ooc::HlbvhInCore binary(s.hlbvh);
@@ -253,7 +258,6 @@ void BM_trace(benchmark::State& state) {
     state.counters["same_hits"] = same ? 1.0 : 0.0;
   }
   state.counters["rays"] = benchmark::Counter(double(rays.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
-  const double own = double(rays.size()) * double(state.iterations()) / (omp_get_wtime() - start);
   state.counters["x_embree"] = tracer == 0 ? 1.0 : own / embree;
   state.counters["embree_rays_per_s"] = tracer == 0 ? own : embree;
   state.counters["treelets"] = double(s.hlbvh.treelets.size());
