@@ -418,21 +418,16 @@ int main(int argc, char** argv) {
       widen_config.leaf_triangles = wide_leaf;
       widen_config.corners_in_place = leaf_corners == "in-place";
       ooc::WideHlbvh wide = ooc::widen_hlbvh(hlbvh, widen_config);
+      hlbvh = ooc::Hlbvh{};
       // A pool's room for the treelets: every one of them when that leaves a quarter of
       // the arena for the rays, else three quarters of the arena (they come and go).
       const std::uint64_t free = arena.free_bytes();
-      if (leaf_corners == "auto") {
-        // The corners in place cost no traffic when every treelet stays resident with them.
-        ooc::WideHlbvh probe;
-        probe.treelets = wide.treelets;
-        for (ooc::WideTreeletSegment& s : probe.treelets) s.index_bytes = 0;
-        if (ooc::HlbvhTracer<Device>::everything_bytes(probe) <= free / 4 * 3) {
-          widen_config.corners_in_place = true;
-          wide = ooc::WideHlbvh{};  // one wide form on the host at a time
-          wide = ooc::widen_hlbvh(hlbvh, widen_config);
-        }
+      // The corners in place cost no traffic when every treelet stays resident with them
+      // (the library's rule, LeafCorners::automatic).
+      if (leaf_corners == "auto" && ooc::HlbvhTracer<Device>::corners_in_place_fit(wide, 0, free)) {
+        widen_config.corners_in_place = true;
+        wide = ooc::lay_corners_in_place(std::move(wide));
       }
-      hlbvh = ooc::Hlbvh{};
       const double widen_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - widen_start).count();
       const char* leaf_form = widen_config.corners_in_place ? "in-place" : "indexed";
       std::printf("  traced %u-wide, leaves of up to %u (%s): %s (%.1f bytes a triangle), widened in %.3f s\n",

@@ -229,6 +229,21 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
     // The binary leaves are the wide leaves (fewer when small subtrees become leaves), and
     // the collapse removes most nodes: a binary tree of n leaves has n - 1 inner nodes, a
     // full 8-wide one (n - 1) / 7.
+    // Laying the corners in place from this form gives what widening in place gives, bit
+    // for bit (and a form already in place comes back as it is).
+    {
+      ooc::WidenConfig in_place = widen;
+      in_place.corners_in_place = true;
+      const ooc::WideHlbvh direct = ooc::widen_hlbvh(h, in_place);
+      const ooc::WideHlbvh laid = ooc::lay_corners_in_place(ooc::WideHlbvh(w));
+      REQUIRE(laid.treelets.size() == direct.treelets.size());
+      CHECK(std::memcmp(laid.treelets.data(), direct.treelets.data(), sizeof(ooc::WideTreeletSegment) * direct.treelets.size()) == 0);
+      CHECK(laid.segments == direct.segments);
+      CHECK(laid.triangle_ids == direct.triangle_ids);
+      CHECK(laid.primitive_count == direct.primitive_count);
+      REQUIRE(laid.top_nodes.size() == direct.top_nodes.size());
+      CHECK(std::memcmp(laid.top_nodes.data(), direct.top_nodes.data(), sizeof(ooc::WideNode) * direct.top_nodes.size()) == 0);
+    }
     if (c.wide_leaf == 1) CHECK(wide_leaves == binary_leaves);
     if (c.wide_leaf > 1) CHECK(2 * wide_leaves < binary_leaves);
     CHECK(2 * wide_nodes < binary_leaves);

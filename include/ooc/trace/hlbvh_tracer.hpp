@@ -48,6 +48,15 @@
 
 namespace ooc {
 
+/// How a tracer that widens the build's layout itself lays the leaves (WidenConfig).
+enum class LeafCorners : std::uint32_t {
+  /// In place when every treelet then fits the pool (`HlbvhTracer::corners_in_place_fit`),
+  /// indexed otherwise: the faster walk where it costs no traffic.
+  automatic = 0,
+  indexed = 1,   ///< Local indices and vertices (about 12 bytes a triangle).
+  in_place = 2,  ///< The corners in place (36 bytes a triangle; trace/leaf_corners.hpp).
+};
+
 /// Options of the out-of-core tracer.
 struct TracerConfig {
   /// Arena bytes of the treelet pool (§6's segment pool). 0: room for every treelet (in-core).
@@ -68,6 +77,9 @@ struct TracerConfig {
   /// and lowered to what the stacks leave beside a top walk that needs more than
   /// `max_traversal_stack` - 8 entries (`hlbvh_depths`).
   std::uint32_t deferred_treelets = 8;
+  /// The leaves' form when the tracer widens an `Hlbvh` itself (the hits are the same bits
+  /// in every form).
+  LeafCorners leaf_corners = LeafCorners::automatic;
 };
 
 /// What one `trace` call did.
@@ -180,12 +192,13 @@ class HlbvhTracer {
       : HlbvhTracer(arena, nullptr, &h, config) {}
   /// A temporary hierarchy would not outlive the tracer.
   HlbvhTracer(DeviceArena<Device>& arena, const Hierarchy&& h, TracerConfig config = {}) = delete;
-  /// A wide tracer over the build's layout: widens `h` into a copy it owns (host memory:
-  /// `structure_bytes()` of the copy, held for the tracer's life; a caller that no longer
-  /// needs `h` can widen it with `widen_hlbvh` and drop it instead).
+  /// A wide tracer over the build's layout: widens `h` into a copy it owns, its leaves as
+  /// `config.leaf_corners` says (host memory: `structure_bytes()` of the copy, held for the
+  /// tracer's life; a caller that no longer needs `h` can widen it with `widen_hlbvh` and
+  /// drop it instead).
   template <class H = Hierarchy, std::enable_if_t<std::is_same_v<H, WideHlbvh>, int> = 0>
   HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
-      : HlbvhTracer(arena, std::make_unique<const WideHlbvh>(widen_hlbvh(h)), nullptr, config) {}
+      : HlbvhTracer(arena, std::make_unique<const WideHlbvh>(widen_for(arena, h, config)), nullptr, config) {}
   HlbvhTracer(const HlbvhTracer&) = delete;
   HlbvhTracer& operator=(const HlbvhTracer&) = delete;
   /// Returns the top nodes to the arena (the table returns its own).
@@ -217,6 +230,25 @@ class HlbvhTracer {
   }
   /// Segment budget that holds every treelet (what `segment_budget_bytes = 0` takes).
   static std::uint64_t everything_bytes(const Hierarchy& h) { return SegmentTable<Device, Hierarchy>::everything_bytes(h); }
+  /// True when every treelet of `w` with its corners in place (`lay_corners_in_place`)
+  /// fits a pool of `pool_bytes`, or with `pool_bytes` 0 (every treelet) three quarters of
+  /// `free_bytes`, a quarter left for the rays.
+  static bool corners_in_place_fit(const WideHlbvh& w, std::uint64_t pool_bytes, std::uint64_t free_bytes) {
+    WideHlbvh probe;
+    probe.treelets = corners_in_place_segments(w);
+    const std::uint64_t room = pool_bytes != 0 ? pool_bytes : free_bytes / 4 * 3;
+    return SegmentTable<Device, WideHlbvh>::everything_bytes(probe) <= room;
+  }
+  /// `h` widened with its leaves as `config.leaf_corners` says, for a tracer on `arena`.
+  static WideHlbvh widen_for(const DeviceArena<Device>& arena, const Hlbvh& h, const TracerConfig& config) {
+    WidenConfig widen;
+    widen.corners_in_place = config.leaf_corners == LeafCorners::in_place;
+    WideHlbvh w = widen_hlbvh(h, widen);
+    if (config.leaf_corners == LeafCorners::automatic &&
+        corners_in_place_fit(w, config.segment_budget_bytes, arena.free_bytes()))
+      w = lay_corners_in_place(std::move(w));
+    return w;
+  }
 
   /// Closest hits of `rays[0, n)` into `hits[0, n)` (host arrays), in batches; `stats`
   /// (optional) gets this call's figures. Treelets stay resident from call to call.

@@ -28,6 +28,7 @@
 /// one: on the 4M shelves (leaf size 1), 191 MB against 293 MB.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <cstring>
 #include <stdexcept>
@@ -237,6 +238,28 @@ struct WidenConfig {
   bool corners_in_place = false;
 };
 
+namespace detail {
+
+/// Writes the corner block of wide segment `ws` (corners in place) at `geometry`: each leaf
+/// lane's triangles, read from `source` (indexed geometry), at word 9 first of the block
+/// (every triangle is in one leaf), then the slack zeroed.
+inline void write_corner_block(const WideNode* nodes, const WideTreeletSegment& ws, const TreeletGeometry& source,
+                               std::uint32_t* geometry) {
+  auto* corners = reinterpret_cast<float*>(geometry);
+  for (std::uint32_t i = 0; i < ws.node_count; ++i)
+    for (std::uint32_t l = 0; l < wide_lanes; ++l) {
+      const WideNode& n = nodes[i];
+      if (n.count[l] == 0 || n.count[l] == wide_empty_lane) continue;
+      const std::uint32_t first = n.child[l];
+      write_leaf_corners(corners + 9 * std::uint64_t(first), n.count[l],
+                         [&](std::uint32_t t, std::uint32_t j) { return source.corner(first + t, j); });
+    }
+  const std::uint64_t used = 9 * std::uint64_t(ws.triangle_count);
+  std::memset(corners + used, 0, 4 * (ws.geometry_words() - used));
+}
+
+}  // namespace detail
+
 /// The 8-wide form of `h` (see the file comment): its top tree and each treelet collapsed,
 /// the same triangle ids and local geometry. Host memory: the wide form beside `h` until
 /// the caller drops `h`.
@@ -273,17 +296,7 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
     std::memcpy(out, nodes[k].data(), sizeof(WideNode) * nodes[k].size());
     std::uint32_t* geometry = out + ws.node_words_total();
     if (config.corners_in_place) {
-      // Each leaf lane's triangles, at word 9 first of the block (every triangle is in one leaf).
-      const TreeletView v = h.treelet(k);
-      auto* corners = reinterpret_cast<float*>(geometry);
-      for (const WideNode& n : nodes[k])
-        for (std::uint32_t l = 0; l < wide_lanes; ++l) {
-          if (n.count[l] == 0 || n.count[l] == wide_empty_lane) continue;
-          const std::uint32_t first = n.child[l];
-          write_leaf_corners(corners + 9 * std::uint64_t(first), n.count[l],
-                             [&](std::uint32_t i, std::uint32_t j) { return v.corner(first + i, j); });
-        }
-      std::memset(corners + 9 * std::uint64_t(s.triangle_count), 0, 4 * (ws.geometry_words() - 9 * std::uint64_t(s.triangle_count)));
+      detail::write_corner_block(nodes[k].data(), ws, h.treelet(k), geometry);
     } else {
       std::memcpy(geometry, h.segments.data() + s.offset + s.node_words_total(), 4 * s.geometry_words());
     }
@@ -291,6 +304,47 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
     std::vector<WideNode>().swap(nodes[k]);
   }
   return w;
+}
+
+/// The descriptors of `w`'s treelets with their corners in place (`index_bytes` 0), where
+/// `lay_corners_in_place` puts them: what the pool would take of each.
+inline std::vector<WideTreeletSegment> corners_in_place_segments(const WideHlbvh& w) {
+  std::vector<WideTreeletSegment> out = w.treelets;
+  std::uint64_t words = 0;
+  for (WideTreeletSegment& s : out) {
+    s.index_bytes = 0;
+    s.offset = words;
+    words += (s.words() + 15) / 16 * 16;
+  }
+  return out;
+}
+
+/// `w` with its leaves' corners in place, as `widen_hlbvh` with `corners_in_place` makes it
+/// from the binary form (the same bits), but from the indexed wide form: the nodes copied,
+/// the geometry rewritten, no second widening (a form already in place is returned as it
+/// is). Host memory: both forms until `w` goes.
+inline WideHlbvh lay_corners_in_place(WideHlbvh&& w) {
+  if (std::all_of(w.treelets.begin(), w.treelets.end(), [](const WideTreeletSegment& s) { return s.index_bytes == 0; }))
+    return std::move(w);
+  WideHlbvh out;
+  out.primitive_count = w.primitive_count;
+  out.top_nodes = std::move(w.top_nodes);
+  out.triangle_ids = std::move(w.triangle_ids);
+  out.treelets = corners_in_place_segments(w);
+  out.segments.resize(out.treelets.empty() ? 0 : out.treelets.back().offset + (out.treelets.back().words() + 15) / 16 * 16);
+  for (std::size_t k = 0; k < w.treelets.size(); ++k) {
+    const WideTreeletSegment& ws = out.treelets[k];
+    const WideTreeletView source = w.treelet(k);
+    std::uint32_t* at = out.segments.data() + ws.offset;
+    std::memcpy(at, source.nodes, sizeof(WideNode) * ws.node_count);
+    if (source.corners != nullptr)
+      std::memcpy(at + ws.node_words_total(), source.corners, 4 * ws.geometry_words());
+    else
+      detail::write_corner_block(source.nodes, ws, source, at + ws.node_words_total());
+    std::memset(at + ws.words(), 0, 4 * ((ws.words() + 15) / 16 * 16 - ws.words()));
+  }
+  w = WideHlbvh{};
+  return out;
 }
 
 /// Stack entries the wide treelet walk keeps a ray (what a treelet needs: `wide_tree_stack`).
