@@ -424,7 +424,7 @@ int main(int argc, char** argv) {
       const std::uint64_t free = arena.free_bytes();
       // The corners in place cost no traffic when every treelet stays resident with them
       // (the library's rule, LeafCorners::automatic).
-      if (leaf_corners == "auto" && ooc::HlbvhTracer<Device>::corners_in_place_fit(wide, 0, free)) {
+      if (leaf_corners == "auto" && ooc::corners_in_place_fit<Device>(wide, 0, free)) {
         widen_config.corners_in_place = true;
         wide = ooc::lay_corners_in_place(std::move(wide));
       }

@@ -384,30 +384,36 @@ TEST_CASE("trace: a tracer that widens the build's layout lays the corners in pl
   const Bunny b;
   const ooc::Hlbvh h = ooc_test::build_hlbvh(b.view(), 1024);
   const std::vector<Ray> rays = ooc_test::random_rays(b.loaded.scene.bounds(), 2000, 5);
-  const ooc::WideHlbvh indexed = ooc::widen_hlbvh(h);
   using Tracer = ooc::HlbvhTracer<ooc::CpuSimtDevice>;
-  ooc::WideHlbvh probe;
-  probe.treelets = ooc::corners_in_place_segments(indexed);
-  const std::uint64_t in_place_bytes = Tracer::everything_bytes(probe);
-  REQUIRE(in_place_bytes > Tracer::everything_bytes(indexed));
+  using Table = ooc::SegmentTable<ooc::CpuSimtDevice, ooc::WideHlbvh>;
+  const ooc::WideHlbvh indexed = ooc::widen_hlbvh(h);
+  ooc::WidenConfig in_place;
+  in_place.corners_in_place = true;
+  const std::uint64_t in_place_bytes = Tracer::everything_bytes(ooc::widen_hlbvh(h, in_place));
+  REQUIRE(in_place_bytes - Table::unit_bytes >= Tracer::everything_bytes(indexed));
   auto device = ooc_test::make_device();
   ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, std::uint64_t(64) << 20);
   std::vector<Hit> first;
   auto traced_form = [&](const ooc::TracerConfig& config) {
     Tracer tracer(arena, h, config);
     std::vector<Hit> hits(rays.size());
-    tracer.trace(rays.data(), hits.data(), rays.size());
+    ooc::TraceStats stats;
+    tracer.trace(rays.data(), hits.data(), rays.size(), &stats);
     if (first.empty()) first = hits;
     CHECK(std::memcmp(hits.data(), first.data(), sizeof(Hit) * hits.size()) == 0);  // the same bits in every form
-    const std::uint32_t index_bytes = tracer.hierarchy().treelets[0].index_bytes;
-    for (const ooc::WideTreeletSegment& s : tracer.hierarchy().treelets) CHECK((s.index_bytes == 0) == (index_bytes == 0));
-    return index_bytes == 0 ? "in place" : "indexed";
+    const bool laid = tracer.hierarchy().treelets[0].index_bytes == 0;
+    for (const ooc::WideTreeletSegment& s : tracer.hierarchy().treelets) CHECK((s.index_bytes == 0) == laid);
+    CHECK(tracer.config().leaf_corners == (laid ? ooc::LeafCorners::in_place : ooc::LeafCorners::indexed));
+    // A pool that holds the traced form whole uploads it before the first round.
+    if (config.segment_budget_bytes == 0 || config.segment_budget_bytes >= Tracer::everything_bytes(tracer.hierarchy()))
+      CHECK(stats.requests == 0);
+    return laid ? "in place" : "indexed";
   };
   ooc::TracerConfig config;  // automatic, every treelet: 64 MiB holds them in place
   CHECK(std::string(traced_form(config)) == "in place");
   config.segment_budget_bytes = in_place_bytes;  // a pool that holds them in place exactly
   CHECK(std::string(traced_form(config)) == "in place");
-  config.segment_budget_bytes = in_place_bytes - 256;  // one unit short: indexed, all resident
+  config.segment_budget_bytes = in_place_bytes - Table::unit_bytes;  // one unit short: indexed, all resident
   CHECK(std::string(traced_form(config)) == "indexed");
   config.segment_budget_bytes = 0;
   config.leaf_corners = ooc::LeafCorners::indexed;
@@ -415,13 +421,19 @@ TEST_CASE("trace: a tracer that widens the build's layout lays the corners in pl
   config.segment_budget_bytes = in_place_bytes / 4;  // asked for: in place out of core
   config.leaf_corners = ooc::LeafCorners::in_place;
   CHECK(std::string(traced_form(config)) == "in place");
-  // An arena whose free three quarters hold the indexed form but not the corners in place.
+  // An arena whose free three quarters hold the indexed form but not the corners in place,
+  // with every treelet asked for and with a budget beyond the arena.
   const std::uint64_t small_bytes = (Tracer::everything_bytes(indexed) + in_place_bytes) / 2 * 4 / 3;
   ooc::DeviceArena<ooc::CpuSimtDevice> small(device, small_bytes);
-  CHECK(!Tracer::corners_in_place_fit(indexed, 0, small.free_bytes()));
-  CHECK(Tracer::corners_in_place_fit(indexed, 0, arena.free_bytes()));
-  Tracer tracer(small, h, ooc::TracerConfig{});
-  CHECK(tracer.hierarchy().treelets[0].index_bytes != 0);
+  CHECK(!ooc::corners_in_place_fit<ooc::CpuSimtDevice>(indexed, 0, small.free_bytes()));
+  CHECK(!ooc::corners_in_place_fit<ooc::CpuSimtDevice>(indexed, 2 * in_place_bytes, small.free_bytes()));
+  CHECK(ooc::corners_in_place_fit<ooc::CpuSimtDevice>(indexed, 0, arena.free_bytes()));
+  for (std::uint64_t budget : {std::uint64_t(0), 2 * in_place_bytes}) {
+    ooc::TracerConfig c;
+    c.segment_budget_bytes = budget;
+    const Tracer tracer(small, h, c);
+    CHECK(tracer.config().leaf_corners == ooc::LeafCorners::indexed);
+  }
 }
 
 TEST_CASE("trace: the pool holds segments at their own sizes, each resident one intact where its entry says") {

@@ -191,6 +191,23 @@ Agreement compare_walks(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, const std:
   return a;
 }
 
+/// `lay_corners_in_place` of `w` (widened from `h`) equals `widen_hlbvh(h, in_place)` bit
+/// for bit, and leaves its argument empty.
+void check_laid_in_place(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, const ooc::WidenConfig& in_place) {
+  const ooc::WideHlbvh direct = ooc::widen_hlbvh(h, in_place);
+  ooc::WideHlbvh copy = w;
+  const ooc::WideHlbvh laid = ooc::lay_corners_in_place(std::move(copy));
+  CHECK(copy.treelets.empty());
+  CHECK(copy.segments.empty());
+  REQUIRE(laid.treelets.size() == direct.treelets.size());
+  CHECK(std::memcmp(laid.treelets.data(), direct.treelets.data(), sizeof(ooc::WideTreeletSegment) * direct.treelets.size()) == 0);
+  CHECK(laid.segments == direct.segments);
+  CHECK(laid.triangle_ids == direct.triangle_ids);
+  CHECK(laid.primitive_count == direct.primitive_count);
+  REQUIRE(laid.top_nodes.size() == direct.top_nodes.size());
+  CHECK(std::memcmp(laid.top_nodes.data(), direct.top_nodes.data(), sizeof(ooc::WideNode) * direct.top_nodes.size()) == 0);
+}
+
 }  // namespace
 
 TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in one leaf, over the same geometry") {
@@ -226,30 +243,36 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
       const ooc::TreeletView b = h.treelet(k);
       for (std::uint32_t j = 0; j < b.node_count; ++j) binary_leaves += b.links[j].is_inner() ? 0 : 1;
     }
-    // The binary leaves are the wide leaves (fewer when small subtrees become leaves), and
-    // the collapse removes most nodes: a binary tree of n leaves has n - 1 inner nodes, a
-    // full 8-wide one (n - 1) / 7.
     // Laying the corners in place from this form gives what widening in place gives, bit
     // for bit (and a form already in place comes back as it is).
     {
       ooc::WidenConfig in_place = widen;
       in_place.corners_in_place = true;
-      const ooc::WideHlbvh direct = ooc::widen_hlbvh(h, in_place);
-      const ooc::WideHlbvh laid = ooc::lay_corners_in_place(ooc::WideHlbvh(w));
-      REQUIRE(laid.treelets.size() == direct.treelets.size());
-      CHECK(std::memcmp(laid.treelets.data(), direct.treelets.data(), sizeof(ooc::WideTreeletSegment) * direct.treelets.size()) == 0);
-      CHECK(laid.segments == direct.segments);
-      CHECK(laid.triangle_ids == direct.triangle_ids);
-      CHECK(laid.primitive_count == direct.primitive_count);
-      REQUIRE(laid.top_nodes.size() == direct.top_nodes.size());
-      CHECK(std::memcmp(laid.top_nodes.data(), direct.top_nodes.data(), sizeof(ooc::WideNode) * direct.top_nodes.size()) == 0);
+      check_laid_in_place(h, w, in_place);
     }
+    // The binary leaves are the wide leaves (fewer when small subtrees become leaves), and
+    // the collapse removes most nodes: a binary tree of n leaves has n - 1 inner nodes, a
+    // full 8-wide one (n - 1) / 7.
     if (c.wide_leaf == 1) CHECK(wide_leaves == binary_leaves);
     if (c.wide_leaf > 1) CHECK(2 * wide_leaves < binary_leaves);
     CHECK(2 * wide_nodes < binary_leaves);
     MESSAGE(c.spec, " (leaf ", c.leaf, "): ", h.node_count() - h.top_links.size(), " binary treelet nodes, ", wide_nodes,
             " wide; ", h.structure_bytes(), " against ", w.structure_bytes(), " bytes");
   }
+}
+
+TEST_CASE("wide: the corners laid in place from the indexed form, for no triangle, one and two") {
+  ooc::WidenConfig in_place;
+  in_place.corners_in_place = true;
+  check_laid_in_place(ooc::Hlbvh{}, ooc::widen_hlbvh(ooc::Hlbvh{}), in_place);
+  for (const char* spec : {"builtin:soup:triangles=1", "builtin:soup:triangles=2"})
+    for (std::uint64_t threshold : {1, 1024}) {
+      CAPTURE(spec);
+      CAPTURE(threshold);
+      const ooc::LoadedScene loaded = ooc::load_scene(spec);
+      const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), threshold);
+      check_laid_in_place(h, ooc::widen_hlbvh(h), in_place);
+    }
 }
 
 TEST_CASE("wide: the eight-lane box test gives the scalar slab test's bits lane by lane") {

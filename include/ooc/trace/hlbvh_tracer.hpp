@@ -50,8 +50,8 @@ namespace ooc {
 
 /// How a tracer that widens the build's layout itself lays the leaves (WidenConfig).
 enum class LeafCorners : std::uint32_t {
-  /// In place when every treelet then fits the pool (`HlbvhTracer::corners_in_place_fit`),
-  /// indexed otherwise: the faster walk where it costs no traffic.
+  /// In place when every treelet then fits the pool (`corners_in_place_fit`), indexed
+  /// otherwise: the faster walk where it costs no traffic.
   automatic = 0,
   indexed = 1,   ///< Local indices and vertices (about 12 bytes a triangle).
   in_place = 2,  ///< The corners in place (36 bytes a triangle; trace/leaf_corners.hpp).
@@ -78,9 +78,23 @@ struct TracerConfig {
   /// `max_traversal_stack` - 8 entries (`hlbvh_depths`).
   std::uint32_t deferred_treelets = 8;
   /// The leaves' form when the tracer widens an `Hlbvh` itself (the hits are the same bits
-  /// in every form).
+  /// in every form); a wide tracer's `config()` reports the form it traces (`indexed` or
+  /// `in_place`), whoever chose it.
   LeafCorners leaf_corners = LeafCorners::automatic;
 };
+
+/// True when every treelet of `w` with its corners in place (`lay_corners_in_place`) fits
+/// the pool of a tracer on `Device`: `pool_bytes`, or with 0 (every treelet) three
+/// quarters of the arena's `free_bytes`, a quarter left for the rays, and never more than
+/// those three quarters (a budget beyond the arena would not hold them).
+template <class Device>
+bool corners_in_place_fit(const WideHlbvh& w, std::uint64_t pool_bytes, std::uint64_t free_bytes) {
+  using Table = SegmentTable<Device, WideHlbvh>;
+  std::uint64_t units = 0;
+  for (const WideTreeletSegment& s : corners_in_place_segments(w)) units += Table::units(s);
+  const std::uint64_t room = free_bytes / 4 * 3;
+  return units * Table::unit_bytes <= (pool_bytes != 0 && pool_bytes < room ? pool_bytes : room);
+}
 
 /// What one `trace` call did.
 struct TraceStats {
@@ -194,8 +208,9 @@ class HlbvhTracer {
   HlbvhTracer(DeviceArena<Device>& arena, const Hierarchy&& h, TracerConfig config = {}) = delete;
   /// A wide tracer over the build's layout: widens `h` into a copy it owns, its leaves as
   /// `config.leaf_corners` says (host memory: `structure_bytes()` of the copy, held for the
-  /// tracer's life; a caller that no longer needs `h` can widen it with `widen_hlbvh` and
-  /// drop it instead).
+  /// tracer's life, and while the corners are laid in place the indexed form beside it; a
+  /// caller that no longer needs `h` can widen it with `widen_hlbvh`, drop it, and lay the
+  /// corners with `lay_corners_in_place` itself instead).
   template <class H = Hierarchy, std::enable_if_t<std::is_same_v<H, WideHlbvh>, int> = 0>
   HlbvhTracer(DeviceArena<Device>& arena, const Hlbvh& h, TracerConfig config = {})
       : HlbvhTracer(arena, std::make_unique<const WideHlbvh>(widen_for(arena, h, config)), nullptr, config) {}
@@ -230,25 +245,6 @@ class HlbvhTracer {
   }
   /// Segment budget that holds every treelet (what `segment_budget_bytes = 0` takes).
   static std::uint64_t everything_bytes(const Hierarchy& h) { return SegmentTable<Device, Hierarchy>::everything_bytes(h); }
-  /// True when every treelet of `w` with its corners in place (`lay_corners_in_place`)
-  /// fits a pool of `pool_bytes`, or with `pool_bytes` 0 (every treelet) three quarters of
-  /// `free_bytes`, a quarter left for the rays.
-  static bool corners_in_place_fit(const WideHlbvh& w, std::uint64_t pool_bytes, std::uint64_t free_bytes) {
-    WideHlbvh probe;
-    probe.treelets = corners_in_place_segments(w);
-    const std::uint64_t room = pool_bytes != 0 ? pool_bytes : free_bytes / 4 * 3;
-    return SegmentTable<Device, WideHlbvh>::everything_bytes(probe) <= room;
-  }
-  /// `h` widened with its leaves as `config.leaf_corners` says, for a tracer on `arena`.
-  static WideHlbvh widen_for(const DeviceArena<Device>& arena, const Hlbvh& h, const TracerConfig& config) {
-    WidenConfig widen;
-    widen.corners_in_place = config.leaf_corners == LeafCorners::in_place;
-    WideHlbvh w = widen_hlbvh(h, widen);
-    if (config.leaf_corners == LeafCorners::automatic &&
-        corners_in_place_fit(w, config.segment_budget_bytes, arena.free_bytes()))
-      w = lay_corners_in_place(std::move(w));
-    return w;
-  }
 
   /// Closest hits of `rays[0, n)` into `hits[0, n)` (host arrays), in batches; `stats`
   /// (optional) gets this call's figures. Treelets stay resident from call to call.
@@ -300,6 +296,16 @@ class HlbvhTracer {
   }
 
  private:
+  /// `h` widened with its leaves as `config.leaf_corners` says, for a tracer on `arena`.
+  static WideHlbvh widen_for(const DeviceArena<Device>& arena, const Hlbvh& h, const TracerConfig& config) {
+    WidenConfig widen;
+    widen.corners_in_place = config.leaf_corners == LeafCorners::in_place;
+    WideHlbvh w = widen_hlbvh(h, widen);
+    if (config.leaf_corners == LeafCorners::automatic &&
+        corners_in_place_fit<Device>(w, config.segment_budget_bytes, arena.free_bytes()))
+      w = lay_corners_in_place(std::move(w));
+    return w;
+  }
   HlbvhTracer(DeviceArena<Device>& arena, std::unique_ptr<const Hierarchy> owned, const Hierarchy* given,
               TracerConfig config)
       : arena_(arena), owned_(std::move(owned)), h_(given != nullptr ? *given : *owned_), depths_(checked_depths(h_)),
@@ -307,6 +313,8 @@ class HlbvhTracer {
         table_(arena, h_, config.segment_budget_bytes == 0 ? everything_bytes(h_) : config.segment_budget_bytes,
                config.serve_order) {
     if constexpr (std::is_same_v<Hierarchy, WideHlbvh>) {
+      config_.leaf_corners = !h_.treelets.empty() && h_.treelets[0].index_bytes == 0 ? LeafCorners::in_place
+                                                                                     : LeafCorners::indexed;
       top_nodes_ = arena_.template allocate<WideNode>(h_.top_nodes.size(), "trace.top_nodes");
       arena_.upload(top_nodes_, h_.top_nodes.data(), "trace.top_nodes");
     } else {

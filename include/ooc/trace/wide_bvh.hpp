@@ -111,6 +111,9 @@ static_assert(sizeof(WideNode) == 32 * wide_lanes, "a wide node is 32 bytes a la
 /// A wide treelet's descriptor: 64 words a node.
 using WideTreeletSegment = BasicTreeletSegment<sizeof(WideNode) / 4>;
 
+/// Words segment `s` takes in `WideHlbvh::segments`: each starts on a 16-word boundary.
+inline std::uint64_t padded_words(const WideTreeletSegment& s) { return (s.words() + 15) / 16 * 16; }
+
 /// A wide treelet segment, wherever it lies: a POD passed by value to kernels. Its leaves
 /// read either the local indices and vertices (`TreeletGeometry`) or, when `corners` is
 /// set, the corners in place (trace/leaf_corners.hpp; the indices and vertices then null).
@@ -286,7 +289,7 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
     ws.triangle_count = s.triangle_count;
     ws.vertex_count = s.vertex_count;
     ws.index_bytes = config.corners_in_place ? 0 : s.index_bytes;
-    words += (ws.words() + 15) / 16 * 16;
+    words += padded_words(ws);
   }
   w.segments.resize(words);
   for (std::size_t k = 0; k < h.treelets.size(); ++k) {
@@ -300,38 +303,40 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
     } else {
       std::memcpy(geometry, h.segments.data() + s.offset + s.node_words_total(), 4 * s.geometry_words());
     }
-    std::memset(out + ws.words(), 0, 4 * ((ws.words() + 15) / 16 * 16 - ws.words()));
+    std::memset(out + ws.words(), 0, 4 * (padded_words(ws) - ws.words()));
     std::vector<WideNode>().swap(nodes[k]);
   }
   return w;
 }
 
 /// The descriptors of `w`'s treelets with their corners in place (`index_bytes` 0), where
-/// `lay_corners_in_place` puts them: what the pool would take of each.
-inline std::vector<WideTreeletSegment> corners_in_place_segments(const WideHlbvh& w) {
+/// `lay_corners_in_place` puts them: what the pool would take of each. `words` (optional)
+/// gets the segments' total.
+inline std::vector<WideTreeletSegment> corners_in_place_segments(const WideHlbvh& w, std::uint64_t* words = nullptr) {
   std::vector<WideTreeletSegment> out = w.treelets;
-  std::uint64_t words = 0;
+  std::uint64_t total = 0;
   for (WideTreeletSegment& s : out) {
     s.index_bytes = 0;
-    s.offset = words;
-    words += (s.words() + 15) / 16 * 16;
+    s.offset = total;
+    total += padded_words(s);
   }
+  if (words != nullptr) *words = total;
   return out;
 }
 
 /// `w` with its leaves' corners in place, as `widen_hlbvh` with `corners_in_place` makes it
 /// from the binary form (the same bits), but from the indexed wide form: the nodes copied,
 /// the geometry rewritten, no second widening (a form already in place is returned as it
-/// is). Host memory: both forms until `w` goes.
+/// is). `w` is left empty. Host memory: both forms until the copy is done.
 inline WideHlbvh lay_corners_in_place(WideHlbvh&& w) {
-  if (std::all_of(w.treelets.begin(), w.treelets.end(), [](const WideTreeletSegment& s) { return s.index_bytes == 0; }))
-    return std::move(w);
   WideHlbvh out;
-  out.primitive_count = w.primitive_count;
-  out.top_nodes = std::move(w.top_nodes);
-  out.triangle_ids = std::move(w.triangle_ids);
-  out.treelets = corners_in_place_segments(w);
-  out.segments.resize(out.treelets.empty() ? 0 : out.treelets.back().offset + (out.treelets.back().words() + 15) / 16 * 16);
+  if (std::all_of(w.treelets.begin(), w.treelets.end(), [](const WideTreeletSegment& s) { return s.index_bytes == 0; })) {
+    std::swap(out, w);
+    return out;
+  }
+  std::uint64_t words = 0;
+  out.treelets = corners_in_place_segments(w, &words);
+  out.segments.resize(words);
   for (std::size_t k = 0; k < w.treelets.size(); ++k) {
     const WideTreeletSegment& ws = out.treelets[k];
     const WideTreeletView source = w.treelet(k);
@@ -341,8 +346,11 @@ inline WideHlbvh lay_corners_in_place(WideHlbvh&& w) {
       std::memcpy(at + ws.node_words_total(), source.corners, 4 * ws.geometry_words());
     else
       detail::write_corner_block(source.nodes, ws, source, at + ws.node_words_total());
-    std::memset(at + ws.words(), 0, 4 * ((ws.words() + 15) / 16 * 16 - ws.words()));
+    std::memset(at + ws.words(), 0, 4 * (padded_words(ws) - ws.words()));
   }
+  out.primitive_count = w.primitive_count;
+  out.top_nodes = std::move(w.top_nodes);
+  out.triangle_ids = std::move(w.triangle_ids);
   w = WideHlbvh{};
   return out;
 }
