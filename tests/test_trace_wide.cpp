@@ -199,13 +199,15 @@ void check_laid_in_place(const ooc::Hlbvh& h, const ooc::WideHlbvh& w, const ooc
   const ooc::WideHlbvh laid = ooc::lay_corners_in_place(std::move(copy));
   CHECK(copy.treelets.empty());
   CHECK(copy.segments.empty());
-  REQUIRE(laid.treelets.size() == direct.treelets.size());
-  CHECK(std::memcmp(laid.treelets.data(), direct.treelets.data(), sizeof(ooc::WideTreeletSegment) * direct.treelets.size()) == 0);
+  // Byte for byte (memcmp is not given the null data of an empty vector).
+  auto same_bytes = [](const auto& a, const auto& b) {
+    return a.size() == b.size() && (a.empty() || std::memcmp(a.data(), b.data(), sizeof(a[0]) * a.size()) == 0);
+  };
+  CHECK(same_bytes(laid.treelets, direct.treelets));
   CHECK(laid.segments == direct.segments);
   CHECK(laid.triangle_ids == direct.triangle_ids);
   CHECK(laid.primitive_count == direct.primitive_count);
-  REQUIRE(laid.top_nodes.size() == direct.top_nodes.size());
-  CHECK(std::memcmp(laid.top_nodes.data(), direct.top_nodes.data(), sizeof(ooc::WideNode) * direct.top_nodes.size()) == 0);
+  CHECK(same_bytes(laid.top_nodes, direct.top_nodes));
 }
 
 }  // namespace
