@@ -1,5 +1,5 @@
 // The device radix sort's two paths against std::stable_sort: the MSD path (one pass by
-// the most significant varying digit, then every bucket sorted in the cache by one block)
+// the 8 bits that end at the highest varying bit, then every bucket sorted in the cache by one block)
 // and the LSD fallback it takes for small inputs and for buckets over the cache bound.
 // Each case checks which path ran (the launch labels), so that a change of threshold
 // cannot quietly leave a path untested; the bound is set through CpuSimtOptions::
@@ -173,12 +173,13 @@ TEST_CASE("radix sort: the largest bucket decides between the MSD and LSD paths"
   }
 }
 
-TEST_CASE("radix sort: a top digit too coarse for the bound partitions by the 8 bits below the top bit") {
-  // The aligned top digit of 60-bit codes has 4 varying bits (16 buckets of ~16K here);
-  // with a bound of 4K items they do not fit, and the 8 bits that end at bit 59 (256
-  // buckets of ~1K) do: the buckets then sort 52 bits, the last digit overlapping the
-  // one before. Bits [0, 12) likewise leave the finer partition's buckets 4 bits, one
-  // narrow pass, with the bits above 12 varying (they must not count).
+TEST_CASE("radix sort: a partial top digit partitions by the 8 bits that end at the top bit") {
+  // The aligned top digit of 60-bit codes has 4 varying bits (16 buckets of ~16K here,
+  // too large for a bound of 4K items); the 8 bits that end at bit 59 make 256 buckets of
+  // ~1K, which fit, and they are the one look: the buckets then sort 52 bits, the last
+  // digit overlapping the one before. Bits [0, 12) likewise leave the partition's buckets
+  // 4 bits, one narrow pass, with the bits above 12 varying (they must not count). With a
+  // bound of 64 nothing fits: the LSD passes, after the same one look.
   const std::uint64_t n = 1u << 18;
   const std::size_t pair_bytes = sizeof(std::uint64_t) + sizeof(std::uint32_t);
   std::vector<std::uint64_t> codes = random_keys(n, 11);
@@ -188,10 +189,34 @@ TEST_CASE("radix sort: a top digit too coarse for the bound partitions by the 8 
     CAPTURE(bound);
     ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(cache_for_bucket(bound, pair_bytes));
     CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, codes, 0, 64) == (bound == 4096));
-    CHECK(device.kernel_stats().at("radix_sort.largest").launches == 2);
+    CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);
     CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, keys, 0, 12) == (bound == 4096));
-    CHECK(device.kernel_stats().at("radix_sort.largest").launches == 2);
+    CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);
   }
+  // Too few keys for 256 buckets of `radix_msd_min_bucket_items`: the top digit's own
+  // varying bits partition (16 buckets of ~4K).
+  std::vector<std::uint64_t> few(codes.begin(), codes.begin() + (1u << 16));
+  ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(reference_cache_bytes);
+  CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, few, 0, 64));
+  CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);
+}
+
+TEST_CASE("radix sort: the MSD partition digit is the 8 bits that end at the top varying bit") {
+  using ooc::detail::radix_msd_partition_shift;
+  const std::uint64_t enough = 256 * ooc::detail::radix_msd_min_bucket_items;
+  // 60-bit codes: bits 52-59, not the 16 buckets of bits 56-59, where a run of a scene's
+  // codes (one region) can fall into one bucket and one block sort it all.
+  CHECK(radix_msd_partition_shift(enough, 56, 59, true) == 52);
+  CHECK(radix_msd_partition_shift(180224, 56, 59, true) == 52);
+  // A whole top digit is those 8 bits; a top bit low in its digit reaches into the one below.
+  CHECK(radix_msd_partition_shift(enough, 56, 63, true) == 56);
+  CHECK(radix_msd_partition_shift(enough, 8, 9, true) == 2);
+  // Too few keys for 256 buckets: the top digit's 4 varying bits while they make 16 buckets
+  // of the least size, then the LSD path; and the LSD path for one varying digit.
+  CHECK(radix_msd_partition_shift(enough - 1, 56, 59, true) == 56);
+  CHECK(radix_msd_partition_shift(16 * ooc::detail::radix_msd_min_bucket_items, 56, 59, true) == 56);
+  CHECK(radix_msd_partition_shift(16 * ooc::detail::radix_msd_min_bucket_items - 1, 56, 59, true) == -1);
+  CHECK(radix_msd_partition_shift(enough, 0, 7, false) == -1);
 }
 
 TEST_CASE("radix sort MSD path is bit-identical on every equivalent device") {

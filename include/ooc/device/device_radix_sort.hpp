@@ -7,11 +7,10 @@
 /// which no key differs are no passes at all (60-bit Morton codes in 64-bit words, small
 /// ranges), and the most significant varying digit is known. Then one of two paths:
 ///
-/// MSD path, when the buckets that digit makes are large enough on average to pay for a
-/// block each and the largest fits a share of the device's cache (`radix_sort.largest`
-/// reads the largest back; when it does not, a second look partitions by the 8 bits that
-/// end at the highest varying bit instead): one memory pass (the LSD pass below, by that
-/// digit) partitions the items stably into up to 256 buckets, then `radix_sort.buckets`
+/// MSD path, when the buckets of the 8 bits that end at the highest varying bit are large
+/// enough on average to pay for a block each and the largest fits a share of the device's
+/// cache (`radix_sort.largest` reads the largest back): one memory pass (the LSD pass
+/// below, by those bits) partitions the items stably into up to 256 buckets, then `radix_sort.buckets`
 /// sorts each bucket by the bits below, one block a bucket, with passes that stay in the
 /// cache (random 64-bit keys: one pass through memory instead of eight).
 ///
@@ -406,6 +405,20 @@ namespace detail {
 /// 2^17: 3.8 against 3.3 ms, one thread).
 inline constexpr std::uint64_t radix_msd_min_bucket_items = 512;
 
+/// The lowest bit of the MSD path's partition digit, or -1 for the LSD path, for n keys
+/// whose highest varying bit is `top_bit`, in the digit that starts at `top_shift`, with
+/// (`lower_digits`) or without varying digits below it: the 8 bits that end at `top_bit`
+/// when they make 256 buckets of `radix_msd_min_bucket_items` on average; else the top
+/// digit's varying bits alone when they make such buckets (fewer, and larger); else none.
+/// (The 8 bits start above top_shift - 8, at or above the range's first bit, when there
+/// is a varying digit below.)
+inline int radix_msd_partition_shift(std::uint64_t n, int top_shift, int top_bit, bool lower_digits) {
+  if (!lower_digits) return -1;
+  if ((n >> radix_bits) >= radix_msd_min_bucket_items) return top_bit + 1 - int(radix_bits);
+  if ((n >> (top_bit + 1 - top_shift)) >= radix_msd_min_bucket_items) return top_shift;
+  return -1;
+}
+
 /// Largest bucket the MSD path sorts in one block: a bucket and its double buffer take at
 /// most a quarter of the device's cache, so that the buckets two workers sort at once stay
 /// there with room to spare (349K 12-byte pairs for a 32 MiB cache; buckets of 256K
@@ -493,16 +506,20 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
                                                    digit_mask(shift), histogram, thread_counts, streaming});
   };
 
-  // MSD path: one pass partitions by the most significant varying digit (stable), then
-  // each bucket is sorted by the digits below in the cache, one block a bucket. Taken
-  // when the largest bucket fits the bound. The average bucket counts only the top
-  // digit's values below its highest varying bit (60-bit codes in 64-bit keys: 16
-  // buckets, not 256). When the largest bucket is too large, the 8 bits that end at the
-  // top varying bit, wherever they lie, split the keys finer (the codes of a real scene,
-  // 4M: 256 buckets by bits 52-59, where the largest of the 16 by bits 56-59 had not fit
-  // and the sort had taken the eight LSD passes); skewed keys that still do not fit take
-  // the LSD path, having paid one or two extra upsweeps for the look. A partition digit's
-  // bits above the top one are equal in every key; the buckets sort the bits below it.
+  // MSD path: one pass partitions by the 8 bits that end at the highest varying bit,
+  // wherever they lie (stable), then each bucket is sorted by the bits below in the
+  // cache, one block a bucket. Taken when the largest bucket fits the bound. Where the
+  // top varying digit is partial, the buckets of its few varying bits alone would be
+  // fewer and no fewer passes below; with clustered keys one of them can hold nearly
+  // everything, and one block, one worker, sorts it: the out-of-core sort's buckets of
+  // 180K Morton codes at an arena of 1/16 (4M triangles) put 87K-180K of them in one of
+  // the 16 buckets by bits 56-59, and the bucket sorts ran 1.1x faster on 2 workers than
+  // on 1; by bits 52-59 the sort stage took 121-154 ms against 141-179. (In-core, the
+  // largest of those 16 had not fit at all, and the 256 by bits 52-59 did.) With too few
+  // keys for 256 buckets of `radix_msd_min_bucket_items`, the top digit's own varying
+  // bits partition. Skewed keys whose largest bucket does not fit take the LSD path,
+  // having paid one extra upsweep for the look. A partition digit's bits above the top
+  // varying one are equal in every key; the buckets sort the bits below it.
   const std::uint64_t bucket_max = radix_bucket_max_items(device.cache_bytes(), pair_bytes);
   auto partition_and_sort_buckets = [&](int shift) {
     upsweep_and_scan(keys, shift);
@@ -520,15 +537,8 @@ void radix_sort(Device& device, Key* keys, Value* values, std::uint64_t n, void*
   const int top_shift = shifts[digit_count - 1];
   int top_bits = 0;
   while (top_bits < int(radix_bits) && (varying >> top_shift >> top_bits) != 0) ++top_bits;
-  if (digit_count > 1 && (n >> top_bits) >= radix_msd_min_bucket_items) {
-    if (partition_and_sort_buckets(top_shift)) return;
-    const int top_bit = top_shift + top_bits - 1;
-    const int finer_shift = top_bit - int(radix_bits) + 1;
-    // (finer_shift > top_shift - 8 >= begin_bit: two varying digits at least.)
-    if (top_bits < int(radix_bits) && (n >> radix_bits) >= radix_msd_min_bucket_items &&
-        partition_and_sort_buckets(finer_shift))
-      return;
-  }
+  const int partition_shift = radix_msd_partition_shift(n, top_shift, top_shift + top_bits - 1, digit_count > 1);
+  if (partition_shift >= 0 && partition_and_sort_buckets(partition_shift)) return;
 
   // LSD path: one pass a varying digit, ping-ponging between the caller's arrays and the
   // double buffer; the result always ends in the caller's arrays.
