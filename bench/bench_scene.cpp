@@ -255,15 +255,14 @@ void BM_setup_serial_loop(benchmark::State& state) {
   std::vector<ooc::Vec3f> centroids(n);
   std::vector<std::uint64_t> codes(n);
   const ooc::TriangleView view = scene.view();
+  // The grid of the scene's bounds (the setup's default): one loop.
+  const ooc::MortonQuantizer q = ooc::MortonQuantizer::of(scene.bounds());
   for (auto _ : state) {
-    ooc::Aabb cb = ooc::Aabb::empty();
     for (std::uint64_t t = 0; t < n; ++t) {
       boxes[t] = view.triangle_bounds(t);
       centroids[t] = boxes[t].center();
-      cb.grow(centroids[t]);
+      codes[t] = ooc::morton60(centroids[t], q);
     }
-    const ooc::MortonQuantizer q = ooc::MortonQuantizer::of(cb);
-    for (std::uint64_t t = 0; t < n; ++t) codes[t] = ooc::morton60(centroids[t], q);
     benchmark::DoNotOptimize(codes.data());
   }
   rates(state, 0, double(n));

@@ -236,6 +236,8 @@ std::vector<Setting> make_settings(bool quick) {
   const std::vector<std::uint32_t> morton = quick ? std::vector<std::uint32_t>{10} : std::vector<std::uint32_t>{16, 10};
   for (std::uint32_t b : morton)
     add("morton_bits", "morton=" + std::to_string(b), [b](ooc::HlbvhBuildConfig& c) { c.morton_bits_per_axis = b; });
+  add("morton_grid", "grid=centroids",
+      [](ooc::HlbvhBuildConfig& c) { c.morton_grid = ooc::MortonGrid::centroid_bounds; });
   const std::vector<std::uint32_t> roots = quick ? std::vector<std::uint32_t>{0} : std::vector<std::uint32_t>{8, 0};
   for (std::uint32_t b : roots)
     add("root_bits", "root=" + std::to_string(b), [b](ooc::HlbvhBuildConfig& c) { c.root_bits = b; });

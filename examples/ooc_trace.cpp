@@ -168,6 +168,7 @@ int main(int argc, char** argv) {
   std::uint32_t deferred_treelets = ooc::TracerConfig{}.deferred_treelets;
   std::uint32_t wide_leaf = ooc::WidenConfig{}.leaf_triangles;
   std::string leaf_corners = "auto";
+  std::string morton_grid = "scene";
   app.add_option("scene", scene_spec, "an .obj file, a scene cache, or builtin:NAME[:key=value...]")
       ->capture_default_str();
   app.add_option("--arena", arena_text, "device arena capacity, e.g. 64MiB, 1.5GiB, 4096")->capture_default_str();
@@ -181,6 +182,11 @@ int main(int argc, char** argv) {
   app.add_option("--morton-bits", config.morton_bits_per_axis, "Morton grid bits an axis (§5: 20)")
       ->capture_default_str()
       ->check(CLI::Range(1, 20));
+  app.add_option("--morton-grid", morton_grid,
+                 "the box the Morton grid spans: the scene's bounds (§5; no setup pass of their own) or the "
+                 "triangles' centroids (a second setup pass; a finer grid)")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"scene", "centroids"}));
   app.add_option("--leaf", config.leaf_size, "most triangles a leaf")->capture_default_str()->check(CLI::Range(1, 16));
   app.add_option("--threshold", config.large_root_threshold,
                  "large-root threshold in triangles (§5.2.2; 0 = the page size): a larger one gives each treelet, "
@@ -250,6 +256,7 @@ int main(int argc, char** argv) {
     return 2;
   }
 
+  config.morton_grid = morton_grid == "centroids" ? ooc::MortonGrid::centroid_bounds : ooc::MortonGrid::scene_bounds;
   std::uint64_t arena_bytes = 0;
   try {
     arena_bytes = ooc::parse_size(arena_text);
@@ -559,6 +566,7 @@ int main(int argc, char** argv) {
                         {"requested_root_bits", config.root_bits},
                         {"leaf_size", config.leaf_size},
                         {"morton_bits_per_axis", config.morton_bits_per_axis},
+                        {"morton_grid", morton_grid},
                         {"large_root_threshold", build.threshold},
                         {"treelet_sah_bins", config.treelet_sah_bins},
                         {"treelet_radix_below", config.treelet_radix_below},

@@ -247,6 +247,39 @@ TEST_CASE("hlbvh build: coarser Morton grids equal the reference at the same bit
   }
 }
 
+TEST_CASE("hlbvh build: either Morton grid equals the reference on that grid; a scene without bounds gets the pass") {
+  const ooc::Scene scene = bunny();
+  Device device = ooc_test::make_device();
+  ooc::Scene unbounded = scene;  // the same storage, its bounds unknown
+  unbounded.set_bounds(ooc::Aabb::empty());
+  std::uint64_t checksums[2] = {}, one_pass_up = 0;
+  for (ooc::MortonGrid grid : {ooc::MortonGrid::scene_bounds, ooc::MortonGrid::centroid_bounds}) {
+    CAPTURE(int(grid));
+    Oracle o;
+    o.input = ooc::prepare_reference_input(scene.view(), ooc::morton_bits_per_axis, grid);
+    o.ids.assign(o.input.triangles.begin(), o.input.triangles.end());
+    o.tree = ooc::build_reference_tree(o.input.codes, o.input.boxes);
+    o.layout = ooc::layout_hlbvh(o.tree, scene.view(), o.ids.data(), 4096);
+    ooc::HlbvhBuildConfig config;
+    config.morton_grid = grid;
+    config.page_elements = 4096;
+    for (const ooc::Scene* s : {&scene, static_cast<const ooc::Scene*>(&unbounded)}) {
+      ooc::HlbvhBuildStats stats;
+      const ooc::Hlbvh h = build(device, *s, 8ull << 20, config, &stats);
+      CHECK(layout_difference(h, o.layout) == "");
+      // The setup's traffic up: the scene once (resident), plus pass 1's keys only where
+      // the grid or an unknown bound needs the pass.
+      const bool pass = grid == ooc::MortonGrid::centroid_bounds || s == &unbounded;
+      const std::uint64_t up = stats.stages.front().traffic.to_device.bytes;
+      if (!pass) one_pass_up = up;
+      CHECK(up == one_pass_up + (pass ? 4 * ooc::bounds_slot_count : 0));
+    }
+    checksums[grid == ooc::MortonGrid::centroid_bounds] = ooc::tree_checksum(o.tree);
+  }
+  // The grids differ on the bunny: two trees.
+  CHECK(checksums[0] != checksums[1]);
+}
+
 TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order, by table and by sort") {
   Device device = ooc_test::make_device();
   ooc::DeviceArena<Device> arena(device, 16ull << 20);

@@ -1,6 +1,7 @@
 // The setup stage: bounds, boxes, centroids and 60-bit Morton codes computed on the device
 // bucket by bucket equal a plain serial loop with the scalar reference Morton function,
-// bit for bit, for every device option, bucket size and arena capacity; extreme inputs
+// bit for bit, for every device option, bucket size, arena capacity and Morton grid (the
+// scene's bounds with no pass of their own, or the centroid bounds' pass); extreme inputs
 // give clamped codes, never NaN or overflow.
 #include <doctest/doctest.h>
 
@@ -20,6 +21,7 @@
 namespace {
 
 struct Setup {
+  ooc::MortonGrid grid;
   ooc::SetupResult result;
   std::vector<ooc::Aabb> boxes;
   std::vector<ooc::Vec3f> centroids;
@@ -29,15 +31,17 @@ struct Setup {
 
 template <class Device>
 Setup run_setup_mode(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket,
-                     ooc::SetupGeometryMode mode) {
+                     ooc::SetupGeometryMode mode, ooc::MortonGrid grid = ooc::MortonGrid::scene_bounds) {
   ooc::DeviceArena<Device> arena(device, arena_bytes);
   Setup s;
+  s.grid = grid;
   s.boxes.resize(scene.triangle_count());
   s.centroids.resize(scene.triangle_count());
   s.codes.resize(scene.triangle_count());
   ooc::SetupConfig config;
   config.bucket_triangles = bucket;
   config.geometry = mode;
+  config.grid = grid;
   s.result = ooc::compute_scene_setup(arena, scene, ooc::SetupOutputs{s.boxes.data(), s.centroids.data(), s.codes.data()},
                                       config);
   s.traffic = arena.traffic().total();
@@ -48,14 +52,19 @@ Setup run_setup_mode(Device& device, const ooc::Scene& scene, std::uint64_t aren
 
 /// The setup stage in its default (automatic) geometry mode.
 template <class Device>
-Setup run_setup(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket) {
-  return run_setup_mode(device, scene, arena_bytes, bucket, ooc::SetupGeometryMode::automatic);
+Setup run_setup(Device& device, const ooc::Scene& scene, std::uint64_t arena_bytes, std::uint64_t bucket,
+                ooc::MortonGrid grid = ooc::MortonGrid::scene_bounds) {
+  return run_setup_mode(device, scene, arena_bytes, bucket, ooc::SetupGeometryMode::automatic, grid);
 }
+
+constexpr ooc::MortonGrid both_grids[] = {ooc::MortonGrid::scene_bounds, ooc::MortonGrid::centroid_bounds};
 
 bool same_bits(const void* a, const void* b, std::size_t n) { return std::memcmp(a, b, n) == 0; }
 
 // The serial oracle: boxes from the corners, centroids as box centres, bounds by loops,
-// codes by the bit-by-bit reference.
+// codes by the bit-by-bit reference on the grid's box. The scene bounds are the scene's
+// own (equal to the loop's for every scene here), and pass 1 runs for the centroid grid
+// alone: without it the centroid bounds stay empty.
 void check_against_serial(const ooc::Scene& scene, const Setup& s) {
   const ooc::TriangleView view = scene.view();
   ooc::Aabb bounds = ooc::Aabb::empty(), cbounds = ooc::Aabb::empty();
@@ -73,10 +82,17 @@ void check_against_serial(const ooc::Scene& scene, const Setup& s) {
   }
   CHECK(box_mismatch == 0);
   CHECK(same_bits(&bounds, &s.result.bounds, sizeof bounds));
-  CHECK(same_bits(&cbounds, &s.result.centroid_bounds, sizeof cbounds));
   CHECK(s.result.bounds == scene.bounds());
+  const bool centroid_grid = s.grid == ooc::MortonGrid::centroid_bounds;
+  CHECK(s.result.bounds_pass == centroid_grid);
+  if (centroid_grid)
+    CHECK(same_bits(&cbounds, &s.result.centroid_bounds, sizeof cbounds));
+  else
+    CHECK(s.result.centroid_bounds.is_empty());
+  const ooc::Aabb grid = centroid_grid ? cbounds : bounds;
+  CHECK(same_bits(&grid, &s.result.grid, sizeof grid));
   for (std::uint64_t t = 0; t < view.triangle_count; ++t) {
-    code_mismatch += ooc::morton60_reference(centroids[t], cbounds) == s.codes[t] ? 0 : 1;
+    code_mismatch += ooc::morton60_reference(centroids[t], grid) == s.codes[t] ? 0 : 1;
     out_of_range += s.codes[t] >> 60;
   }
   CHECK(code_mismatch == 0);
@@ -151,8 +167,10 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
     ooc::Scene scene = ooc::make_procedural_scene(spec);
     const std::uint64_t n = scene.triangle_count();
     const std::uint64_t everything = ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(n) + 4096;
+    for (ooc::MortonGrid grid : both_grids) {
+    CAPTURE(int(grid));
     ooc::CpuSimtDevice reference_device = ooc_test::make_device();
-    Setup reference = run_setup(reference_device, scene, everything, 0);
+    Setup reference = run_setup(reference_device, scene, everything, 0, grid);
     CHECK(reference.result.buckets == 1);
     check_against_serial(scene, reference);
     for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
@@ -162,7 +180,7 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
         CAPTURE(bucket);
         // Bucket 0 takes what the arena holds: 1/16 of everything.
         const std::uint64_t sixteenth = std::max(everything / 16, ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(8));
-        Setup s = run_setup(device, scene, bucket == 0 ? sixteenth : everything, bucket);
+        Setup s = run_setup(device, scene, bucket == 0 ? sixteenth : everything, bucket, grid);
         if (bucket == 0) CHECK(s.result.buckets > 1);
         CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
         CHECK(same_bits(s.boxes.data(), reference.boxes.data(), n * sizeof(ooc::Aabb)));
@@ -170,6 +188,7 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
         CHECK(same_bits(&s.result.centroid_bounds, &reference.result.centroid_bounds, sizeof(ooc::Aabb)));
         if (s.result.buckets > 1) CHECK(s.traffic.to_device.transfers > reference.traffic.to_device.transfers);
       }
+    }
     }
   }
 }
@@ -201,11 +220,14 @@ TEST_CASE("setup: corners at signed zeros, denormals and the float range reduce 
     scene.set_bounds(scene.compute_bounds());
     ooc::CpuSimtDevice device = ooc_test::make_device();
     // The whole scene a bucket, and a few triangles a bucket.
-    for (std::uint64_t bucket : {std::uint64_t(0), std::uint64_t(7)}) {
-      CAPTURE(bucket);
-      const Setup s = run_setup(device, scene, ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(triangles) + 4096, bucket);
-      check_against_serial(scene, s);
-    }
+    for (std::uint64_t bucket : {std::uint64_t(0), std::uint64_t(7)})
+      for (ooc::MortonGrid grid : both_grids) {
+        CAPTURE(bucket);
+        CAPTURE(int(grid));
+        const Setup s =
+            run_setup(device, scene, ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(triangles) + 4096, bucket, grid);
+        check_against_serial(scene, s);
+      }
   }
 }
 
@@ -219,13 +241,17 @@ TEST_CASE("setup: extreme scenes give codes in range, and an arena too small is 
       "f 1 2 3\nf 4 5 6\nf 7 8 9\nf 4 4 4\nf 1 1 1\n";
   ooc::Scene scene = ooc::load_obj(dir.write("extreme.obj", text)).scene;
   ooc::CpuSimtDevice device = ooc_test::make_device();
-  Setup s = run_setup(device, scene, 1 << 20, 0);
-  check_against_serial(scene, s);
-  for (const ooc::Aabb& b : s.boxes)
-    for (int a = 0; a < 3; ++a) CHECK((std::isfinite(b.lo[a]) && std::isfinite(b.hi[a])));
-  CHECK(s.result.centroid_bounds.lo.x == -std::numeric_limits<float>::max());  // f 1 1 1
-  Setup one = run_setup(device, scene, 1 << 20, 1);
-  CHECK(same_bits(one.codes.data(), s.codes.data(), s.codes.size() * 8));
+  for (ooc::MortonGrid grid : both_grids) {
+    CAPTURE(int(grid));
+    Setup s = run_setup(device, scene, 1 << 20, 0, grid);
+    check_against_serial(scene, s);
+    for (const ooc::Aabb& b : s.boxes)
+      for (int a = 0; a < 3; ++a) CHECK((std::isfinite(b.lo[a]) && std::isfinite(b.hi[a])));
+    if (grid == ooc::MortonGrid::centroid_bounds)
+      CHECK(s.result.centroid_bounds.lo.x == -std::numeric_limits<float>::max());  // f 1 1 1
+    Setup one = run_setup(device, scene, 1 << 20, 1, grid);
+    CHECK(same_bits(one.codes.data(), s.codes.data(), s.codes.size() * 8));
+  }
   // One triangle does not fit in 256 bytes: the arena says so.
   ooc::DeviceArena<ooc::CpuSimtDevice> small(device, 256);
   std::vector<std::uint64_t> codes(scene.triangle_count());
@@ -277,13 +303,14 @@ std::pair<std::uint64_t, std::uint64_t> serial_range(const ooc::Scene& scene, st
   return {lo, hi + 1};
 }
 
-// Bytes up of a streamed setup by the rule: the keys; each bucket once in pass 1, as its
-// index slice (16-byte aligned) + vertex range when that is at most its corners, else as
-// corners; and again in pass 2, except the last bucket, which is still resident.
+// Bytes up of a streamed setup by the rule: with pass 1 (`bounds_pass`), the keys and
+// each bucket once in pass 1, as its index slice (16-byte aligned) + vertex range when that
+// is at most its corners, else as corners, and again in pass 2, except the last bucket,
+// which is still resident; without it, each bucket once in pass 2.
 std::uint64_t expected_streamed_up(const ooc::Scene& scene, std::uint64_t bucket, bool corners_only,
-                                   std::uint64_t* indexed = nullptr) {
+                                   std::uint64_t* indexed = nullptr, bool bounds_pass = true) {
   const std::uint64_t n = scene.triangle_count(), ib = scene.index_bytes();
-  std::uint64_t up = 4 * ooc::bounds_slot_count;
+  std::uint64_t up = bounds_pass ? 4 * ooc::bounds_slot_count : 0;
   for (std::uint64_t first = 0; first < n; first += bucket) {
     const std::uint64_t count = std::min(bucket, n - first);
     const auto range = serial_range(scene, first, count);
@@ -291,7 +318,7 @@ std::uint64_t expected_streamed_up(const ooc::Scene& scene, std::uint64_t bucket
     const bool as_slice = !corners_only && sliced <= 36 * count;
     if (indexed != nullptr && as_slice) ++*indexed;
     const std::uint64_t bytes = as_slice ? 3 * count * ib + 12 * (range.second - range.first) : 36 * count;
-    up += first + count < n ? 2 * bytes : bytes;
+    up += bounds_pass && first + count < n ? 2 * bytes : bytes;
   }
   return up;
 }
@@ -309,20 +336,24 @@ TEST_CASE("setup: resident, streamed and corner geometry give the same bits; tra
                   {"grid scattered", grid_scene(37, 21, 2, false, true)},
                   {"soup", ooc::make_procedural_scene("builtin:soup:triangles=1500:seed=9")},
                   {"identical", ooc::make_procedural_scene("builtin:identical:triangles=600")}};
-  for (const Case& c : cases) {
+  for (const Case& c : cases)
+    for (ooc::MortonGrid grid : both_grids) {
     CAPTURE(std::string(c.name));
+    CAPTURE(int(grid));
+    const bool bounds_pass = grid == ooc::MortonGrid::centroid_bounds;
+    const std::uint64_t keys_bytes = bounds_pass ? 4 * ooc::bounds_slot_count : 0;
     const ooc::Scene& scene = c.scene;
     const std::uint64_t n = scene.triangle_count();
     const auto all = serial_range(scene, 0, n);
-    const std::uint64_t scene_up = 4 * ooc::bounds_slot_count + 3 * n * scene.index_bytes() + 12 * (all.second - all.first);
+    const std::uint64_t scene_up = keys_bytes + 3 * n * scene.index_bytes() + 12 * (all.second - all.first);
     const std::uint64_t big = std::max(ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(n),
                                        ooc::setup_resident_bytes<ooc::CpuSimtDevice>(scene, n)) + 4096;
     const std::uint64_t small = big / 16;
     ooc::CpuSimtDevice reference_device = ooc_test::make_device();
-    const Setup reference = run_setup_mode(reference_device, scene, big, 0, Mode::corners);
+    const Setup reference = run_setup_mode(reference_device, scene, big, 0, Mode::corners, grid);
     check_against_serial(scene, reference);
     CHECK(reference.result.buckets == 1);
-    CHECK(reference.traffic.to_device.bytes == 4 * ooc::bounds_slot_count + 36 * n);
+    CHECK(reference.traffic.to_device.bytes == keys_bytes + 36 * n);
     for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
       ooc::CpuSimtDevice device(options);
       for (Mode mode : {Mode::automatic, Mode::resident, Mode::streamed, Mode::corners})
@@ -333,7 +364,7 @@ TEST_CASE("setup: resident, streamed and corner geometry give the same bits; tra
             CAPTURE(int(mode));
             CAPTURE(arena);
             CAPTURE(bucket);
-            const Setup s = run_setup_mode(device, scene, arena, bucket, mode);
+            const Setup s = run_setup_mode(device, scene, arena, bucket, mode, grid);
             CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
             CHECK(same_bits(s.boxes.data(), reference.boxes.data(), n * sizeof(ooc::Aabb)));
             CHECK(same_bits(s.centroids.data(), reference.centroids.data(), n * sizeof(ooc::Vec3f)));
@@ -349,16 +380,19 @@ TEST_CASE("setup: resident, streamed and corner geometry give the same bits; tra
             // Automatic never moves more than the corner design in the same arena.
             if (mode == Mode::automatic && bucket == 0)
               CHECK(s.traffic.to_device.bytes <=
-                    expected_streamed_up(scene, run_setup_mode(device, scene, arena, 0, Mode::corners).result.bucket_triangles, true));
+                    expected_streamed_up(
+                        scene, run_setup_mode(device, scene, arena, 0, Mode::corners, grid).result.bucket_triangles,
+                        true, nullptr, bounds_pass));
             if (bucket != 0) CHECK(s.result.bucket_triangles == std::min(bucket, n));
             std::uint64_t indexed = 0;
             const std::uint64_t expected =
                 resident ? scene_up
-                         : expected_streamed_up(scene, s.result.bucket_triangles, mode == Mode::corners, &indexed);
+                         : expected_streamed_up(scene, s.result.bucket_triangles, mode == Mode::corners, &indexed,
+                                                bounds_pass);
             CHECK(s.traffic.to_device.bytes == expected);
             CHECK(s.result.indexed_buckets == indexed);
-            // Down: the keys and each output once.
-            CHECK(s.traffic.to_host.bytes == 4 * ooc::bounds_slot_count + n * (sizeof(ooc::Aabb) + 12 + 8));
+            // Down: the keys (with pass 1) and each output once.
+            CHECK(s.traffic.to_host.bytes == keys_bytes + n * (sizeof(ooc::Aabb) + 12 + 8));
           }
     }
     // The streamed rule's choices, independently: a grid in row order goes up as indices
@@ -375,7 +409,7 @@ TEST_CASE("setup: resident, streamed and corner geometry give the same bits; tra
     }
     if (name == "soup") CHECK(indexed == 0);
     if (name == "soup") CHECK(scene_up > reference.traffic.to_device.bytes);
-  }
+    }
 }
 
 TEST_CASE("setup: the resident scene at the edge of the arena, and errors") {

@@ -75,7 +75,8 @@ if(NOT triangles EQUAL 69451 OR NOT nodes EQUAL 138901 OR NOT valid OR
    NOT names STREQUAL "setup;sort;stage1;stage2;stage3a;stage3b;refit")
   message(FATAL_ERROR "unexpected statistics: ${stats}")
 endif()
-# The device's own clocks: every kernel the build launched, slowest first, setup's bounds among them.
+# The device's own clocks: every kernel the build launched, slowest first, setup's one pass
+# (the scene's bounds are the Morton grid) among them.
 string(JSON kernel_count LENGTH "${stats}" build kernels)
 set(kernel_names "")
 set(previous_seconds "")
@@ -90,14 +91,29 @@ foreach(i RANGE ${last_kernel})
   set(previous_seconds ${kernel_seconds})
   list(APPEND kernel_names ${name})
 endforeach()
+list(FIND kernel_names setup.triangles setup_at)
 list(FIND kernel_names setup.bounds bounds_at)
 list(FIND kernel_names stage3b.emit emit_at)
-if(bounds_at LESS 0 OR emit_at LESS 0)
+if(setup_at LESS 0 OR NOT bounds_at LESS 0 OR emit_at LESS 0)
   message(FATAL_ERROR "build kernels: ${kernel_names}")
 endif()
 # The same tree whatever the arena, page size, stage 1 and thread count: the checksum says so.
 run(0 ${MODEL} --build-only --arena 64MiB --page 4096 --root-bits 0 --threads 1 --stats ${WORK_DIR}/bunny2.json)
 check_same_valid_tree("stage 1 on and off" ${WORK_DIR}/bunny.json ${WORK_DIR}/bunny2.json)
+# The centroid grid (--morton-grid centroids): its own tree, the same for any arena and
+# thread count, valid, and built with the setup's bounds pass.
+run(0 ${MODEL} --build-only --arena 3MiB --page 1024 --morton-grid centroids --stats ${WORK_DIR}/grid.json)
+run(0 ${MODEL} --build-only --arena 64MiB --page 4096 --morton-grid centroids --threads 1 --stats ${WORK_DIR}/grid2.json)
+check_same_valid_tree("the centroid grid" ${WORK_DIR}/grid.json ${WORK_DIR}/grid2.json)
+file(READ ${WORK_DIR}/grid.json grid_stats)
+string(JSON grid_name GET "${grid_stats}" build morton_grid)
+build_field(${WORK_DIR}/grid.json tree_checksum grid_checksum)
+build_field(${WORK_DIR}/bunny.json tree_checksum scene_grid_checksum)
+string(FIND "${grid_stats}" "\"setup.bounds\"" grid_bounds_at)
+if(NOT grid_name STREQUAL "centroids" OR grid_bounds_at LESS 0 OR grid_checksum STREQUAL scene_grid_checksum)
+  message(FATAL_ERROR "the centroid grid: ${grid_name}, setup.bounds at ${grid_bounds_at}, checksum ${grid_checksum}")
+endif()
+run(2 ${MODEL} --build-only --morton-grid box)
 # The SAH step (--treelet-sah) gives its own tree, the same for any arena and thread
 # count, and valid.
 run(0 ${MODEL} --build-only --arena 3MiB --page 1024 --treelet-sah 16 --leaf 4 --stats ${WORK_DIR}/sah.json)

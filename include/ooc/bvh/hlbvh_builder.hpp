@@ -60,6 +60,9 @@ struct HlbvhBuildConfig {
   /// Morton grid bits an axis (§5: 20; 16 or 10 quantize coarser: faster to sort and emit
   /// on clustered scenes, a worse tree; issue 8).
   std::uint32_t morton_bits_per_axis = ooc::morton_bits_per_axis;
+  /// The box the Morton grid spans (§5: the scene's bounding box, `Scene::bounds`, which
+  /// the setup stage then needs no pass of its own for; see `MortonGrid`).
+  MortonGrid morton_grid = MortonGrid::scene_bounds;
   /// Stage 1's code bits (§5.2.1: 20); 0 skips stage 1 (Table 2, last column). Lowered
   /// to what the arena holds when the block descriptor does not fit (`HlbvhBuildStats::root_bits`).
   std::uint32_t root_bits = 20;
@@ -236,11 +239,13 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
     setup_config.boxes = false;
     setup_config.centroids = false;
     setup_config.morton_bits_per_axis = config.morton_bits_per_axis;
+    setup_config.grid = config.morton_grid;
     const SetupResult setup =
         compute_scene_setup(arena, scene, SetupOutputs{nullptr, nullptr, codes.data()}, setup_config);
     s.seconds = detail::seconds_since(start);
     s.traffic = arena.traffic().total() - before;
-    s.rounds = setup.resident ? 1 + setup.buckets : 2 * setup.buckets;
+    const std::uint64_t passes = setup.bounds_pass ? 2 : 1;  // pass 1 (when the grid needs it) and pass 2
+    s.rounds = setup.resident ? passes - 1 + setup.buckets : passes * setup.buckets;
     recorded.push_back(s);
   }
   {

@@ -143,13 +143,16 @@ struct ReferenceInput {
 };
 
 /// The serial CPU path from triangles to sorted input: boxes, centroids (as the setup
-/// stage computes them), the centroid bounds, 60-bit Morton codes, then a sort by
-/// (code, triangle index), which equals a stable sort by code — so the order is the one
-/// the device setup and the stable out-of-core sort give. `morton_bits` an axis as
-/// `SetupConfig::morton_bits_per_axis`. Single-threaded on purpose: with
-/// `build_reference_tree` it is the paper's CPU baseline (Table 2).
+/// stage computes them), the bounds, 60-bit Morton codes on the grid `grid` spans, then a
+/// sort by (code, triangle index), which equals a stable sort by code — so the order is
+/// the one the device setup and the stable out-of-core sort give. `morton_bits` an axis
+/// and `grid` as `SetupConfig::morton_bits_per_axis` and `SetupConfig::grid`; the scene
+/// bounds are this pass's own, which equal `Scene::bounds` of a loaded scene.
+/// Single-threaded on purpose: with `build_reference_tree` it is the paper's CPU baseline
+/// (Table 2).
 inline ReferenceInput prepare_reference_input(const TriangleView& view,
-                                              std::uint32_t morton_bits = morton_bits_per_axis) {
+                                              std::uint32_t morton_bits = morton_bits_per_axis,
+                                              MortonGrid grid = MortonGrid::scene_bounds) {
   const std::uint64_t n = view.triangle_count;
   ReferenceInput in;
   std::vector<Aabb> boxes(n);
@@ -158,7 +161,8 @@ inline ReferenceInput prepare_reference_input(const TriangleView& view,
     in.bounds.grow(boxes[t]);
     in.centroid_bounds.grow(triangle_centroid(boxes[t]));
   }
-  const MortonQuantizer quantizer = MortonQuantizer::of(in.centroid_bounds, morton_bits);
+  const MortonQuantizer quantizer =
+      MortonQuantizer::of(grid == MortonGrid::centroid_bounds ? in.centroid_bounds : in.bounds, morton_bits);
   std::vector<std::pair<std::uint64_t, std::uint64_t>> keyed(n);
   for (std::uint64_t t = 0; t < n; ++t) keyed[t] = {morton60(triangle_centroid(boxes[t]), quantizer), t};
   std::sort(keyed.begin(), keyed.end());

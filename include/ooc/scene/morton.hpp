@@ -17,6 +17,17 @@ inline constexpr std::uint32_t morton_bits_per_axis = 20;
 /// Cells per axis (2^20).
 inline constexpr std::uint32_t morton_cells = 1u << morton_bits_per_axis;
 
+/// The box a Morton grid spans.
+enum class MortonGrid {
+  /// The scene's bounding box, as the paper samples centroids (§5): every loaded scene
+  /// carries it (`Scene::bounds`), so the setup stage takes one pass over the triangles.
+  scene_bounds,
+  /// The bounds of the triangles' centroids: a pass of its own before the codes (on a
+  /// streamed scene the triangles go up twice); a grid finer by what the outermost
+  /// triangles reach beyond their centroids.
+  centroid_bounds,
+};
+
 /// Maps centroids to integer cells: cell = floor((c - lo) * cells / (hi - lo)), clamped.
 /// A coarser grid of 2^b cells an axis (b < 20: a speed/quality knob, issue 8) keeps the
 /// 60-bit layout: a cell's low 20 - b bits are cleared, so codes of one coarse cell are

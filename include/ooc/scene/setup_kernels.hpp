@@ -371,6 +371,9 @@ struct SetupConfig {
   bool centroids = true;  ///< Produce each triangle's centroid.
   /// Morton grid bits an axis (§5: 20; 10 or 16 make coarser codes, see MortonQuantizer).
   std::uint32_t morton_bits_per_axis = ooc::morton_bits_per_axis;
+  /// The box the Morton grid spans (§5: the scene's bounding box, which needs no pass of
+  /// its own; see `MortonGrid`).
+  MortonGrid grid = MortonGrid::scene_bounds;
 };
 
 /// Where the setup stage writes its per-triangle results (host arrays of triangle_count
@@ -383,8 +386,10 @@ struct SetupOutputs {
 
 /// What the setup stage found.
 struct SetupResult {
-  Aabb bounds = Aabb::empty();           ///< Bounds of every triangle.
-  Aabb centroid_bounds = Aabb::empty();  ///< Bounds of the centroids (what codes quantize).
+  Aabb grid = Aabb::empty();             ///< The box the codes quantize (`SetupConfig::grid`).
+  bool bounds_pass = false;              ///< Pass 1 ran (the bounds below are its findings).
+  Aabb bounds = Aabb::empty();           ///< Bounds of every triangle: pass 1's, else the scene's own.
+  Aabb centroid_bounds = Aabb::empty();  ///< Bounds of the centroids: pass 1's, else empty.
   std::uint64_t buckets = 0;             ///< Buckets per pass (resident: output buckets of pass 2).
   std::uint64_t bucket_triangles = 0;    ///< Triangles per bucket.
   bool resident = false;                 ///< The geometry went up once and stayed (else it streamed).
@@ -481,7 +486,9 @@ std::uint64_t largest_fitting(std::uint64_t n, std::uint64_t room, const Bytes& 
 }  // namespace detail
 
 /// Runs the setup stage over `scene` on the arena's device: pass 1 reduces the scene and
-/// centroid bounds, pass 2 writes boxes, centroids and codes to `outputs`. The geometry
+/// centroid bounds when the grid needs them (`SetupConfig::grid`: the centroid bounds, or
+/// the scene bounds of a scene that does not carry them, an empty `Scene::bounds`), pass 2
+/// writes boxes, centroids and codes to `outputs`. The geometry
 /// goes up once when it fits (`SetupGeometryMode`), else bucket by bucket. Bit-identical
 /// for any mode, bucket size, arena capacity, thread count and thread order. Throws
 /// ArenaOverflow when not even a one-triangle bucket fits (or, `resident`, when the scene
@@ -498,6 +505,10 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   const TriangleView view = scene.view();
   const std::uint64_t index_bytes = view.index_bytes;
   const SetupGeometryMode mode = config.geometry;
+  // Pass 1 runs unless the grid is the scene's bounds and the scene carries them.
+  const bool bounds_pass = config.grid == MortonGrid::centroid_bounds || scene.bounds().is_empty();
+  result.bounds_pass = bounds_pass;
+  if (!bounds_pass) result.bounds = scene.bounds();
 
   // Resident or streamed: resident when asked, or (automatic, no bucket given) when the
   // indices, their vertex range and outputs for enough triangles fit the largest free block.
@@ -563,7 +574,8 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
     staging_area = scope.template allocate<unsigned char>(3 * bucket * sizeof(Vec3f), "setup.geometry");
     ranges.resize(std::size_t(bucket_count));
   }
-  DeviceSpan<std::uint32_t> keys = scope.template allocate<std::uint32_t>(bounds_slot_count, "setup.bounds_keys");
+  DeviceSpan<std::uint32_t> keys{};
+  if (bounds_pass) keys = scope.template allocate<std::uint32_t>(bounds_slot_count, "setup.bounds_keys");
 
   // Streamed: brings bucket `b` up, as its index slice and vertex range when those are
   // smaller than its corners, else as corners (pass 1 decides, pass 2 repeats the choice);
@@ -607,7 +619,7 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   // again. Only spare room is taken (the plan above is the same either way) and no byte
   // more crosses to the host.
   DeviceSpan<Vec3f> centroid_cache{};
-  if (resident && !want_boxes && !want_centroids &&
+  if (bounds_pass && resident && !want_boxes && !want_centroids &&
       arena.largest_free_block() >= DeviceArena<Device>::template footprint<Vec3f>(n))
     centroid_cache = scope.template allocate<Vec3f>(n, "setup.centroid_cache");
 
@@ -623,34 +635,37 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
                                              return k;
                                            });
   };
-  std::uint32_t host_keys[bounds_slot_count];
-  for (std::uint32_t& k : host_keys) k = 0xFFFFFFFFu;
-  arena.upload(keys, host_keys, "setup.bounds_keys");
-  if (resident) {
-    launch_bounds(geometry, n);
-  } else {
-    for (std::uint64_t b = 0; b < bucket_count; ++b) {
-      const std::uint64_t count = std::min(bucket, n - b * bucket);
-      geometry = load_bucket(b, true);
-      launch_bounds(geometry, count);
+  if (bounds_pass) {
+    std::uint32_t host_keys[bounds_slot_count];
+    for (std::uint32_t& k : host_keys) k = 0xFFFFFFFFu;
+    arena.upload(keys, host_keys, "setup.bounds_keys");
+    if (resident) {
+      launch_bounds(geometry, n);
+    } else {
+      for (std::uint64_t b = 0; b < bucket_count; ++b) {
+        const std::uint64_t count = std::min(bucket, n - b * bucket);
+        geometry = load_bucket(b, true);
+        launch_bounds(geometry, count);
+      }
+    }
+    arena.download(host_keys, keys, "setup.bounds_keys");
+    for (int a = 0; a < 3; ++a) {
+      float* lo[2] = {&result.bounds.lo.x, &result.centroid_bounds.lo.x};
+      float* hi[2] = {&result.bounds.hi.x, &result.centroid_bounds.hi.x};
+      lo[0][a] = float_from_order_key(host_keys[bounds_lo + a]);
+      hi[0][a] = -float_from_order_key(host_keys[bounds_neg_hi + a]);
+      lo[1][a] = float_from_order_key(host_keys[centroid_lo + a]);
+      hi[1][a] = -float_from_order_key(host_keys[centroid_neg_hi + a]);
     }
   }
-  arena.download(host_keys, keys, "setup.bounds_keys");
-  for (int a = 0; a < 3; ++a) {
-    float* lo[2] = {&result.bounds.lo.x, &result.centroid_bounds.lo.x};
-    float* hi[2] = {&result.bounds.hi.x, &result.centroid_bounds.hi.x};
-    lo[0][a] = float_from_order_key(host_keys[bounds_lo + a]);
-    hi[0][a] = -float_from_order_key(host_keys[bounds_neg_hi + a]);
-    lo[1][a] = float_from_order_key(host_keys[centroid_lo + a]);
-    hi[1][a] = -float_from_order_key(host_keys[centroid_neg_hi + a]);
-  }
+  result.grid = config.grid == MortonGrid::centroid_bounds ? result.centroid_bounds : result.bounds;
 
-  // Pass 2: boxes, centroids and codes, bucket by bucket. Streamed, it starts with pass 1's
-  // last bucket, still on the device, then goes from the first; each triangle's results
-  // depend on it alone, so the order changes nothing but the traffic.
-  const MortonQuantizer quantizer = MortonQuantizer::of(result.centroid_bounds, config.morton_bits_per_axis);
+  // Pass 2: boxes, centroids and codes, bucket by bucket. Streamed after pass 1, it starts
+  // with pass 1's last bucket, still on the device, then goes from the first; each
+  // triangle's results depend on it alone, so the order changes nothing but the traffic.
+  const MortonQuantizer quantizer = MortonQuantizer::of(result.grid, config.morton_bits_per_axis);
   for (std::uint64_t step = 0; step < bucket_count; ++step) {
-    const std::uint64_t b = resident ? step : (step == 0 ? bucket_count - 1 : step - 1);
+    const std::uint64_t b = resident || !bounds_pass ? step : (step == 0 ? bucket_count - 1 : step - 1);
     const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
     if (centroid_cache.data != nullptr) {
       device.launch("setup.codes", blocks_for(count, CentroidCodesKernel::block_threads),
@@ -658,7 +673,9 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
       arena.download(outputs.codes + first, codes, 0, count, "setup.codes");
       continue;
     }
-    const SetupGeometry g = resident ? geometry.from(first) : (step == 0 ? geometry : load_bucket(b, false));
+    const SetupGeometry g = resident                     ? geometry.from(first)
+                            : step == 0 && bounds_pass ? geometry
+                                                       : load_bucket(b, !bounds_pass);
     launch_setup_kernel<TriangleSetupKernel>(
         device, "setup.triangles", blocks_for(count, TriangleSetupKernel<SetupForm::corners>::block_threads), g,
         [&](auto k) {
