@@ -84,7 +84,7 @@ TEST_CASE("radix sort MSD path: random keys of every width, around the size thre
   CHECK_FALSE(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys((1u << 17) - 1, 1), 0, 64));
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys(1u << 17, 2), 0, 64));
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, random_keys(300007, 3), 0, 64));
-  CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);  // the top digit fits: no second look
+  CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);  // one look, and it fits
   CHECK(check_pairs<std::uint64_t, std::uint64_t>(device, random_keys(200003, 4), 0, 64));
   std::vector<std::uint32_t> keys32(250001);
   std::mt19937 rng(5);
@@ -105,11 +105,12 @@ TEST_CASE("radix sort MSD path: random keys of every width, around the size thre
 TEST_CASE("radix sort MSD path: bit ranges, a narrow top digit, 60-bit codes") {
   ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(reference_cache_bytes);
   const std::vector<std::uint64_t> keys = random_keys(200003, 7);
-  // Bits [3, 45): digits at 3, 11, ..., 35 and a 2-bit top digit at 43 (four buckets).
+  // Bits [3, 45): digits at 3, 11, ..., 35 and a 2-bit top digit at 43; the partition by
+  // bits 37-44 (256 buckets).
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, keys, 3, 45));
   // One full digit and a 5-bit one: the partition alone leaves one pass a bucket.
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, keys, 50, 63));
-  // 60-bit codes in 64-bit words: the top digit's 4 varying bits make 16 buckets.
+  // 60-bit codes in 64-bit words: the partition by bits 52-59 (256 buckets).
   std::vector<std::uint64_t> codes = keys;
   for (auto& c : codes) c &= (std::uint64_t(1) << 60) - 1;
   CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, codes, 0, 64));
@@ -194,11 +195,15 @@ TEST_CASE("radix sort: a partial top digit partitions by the 8 bits that end at 
     CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);
   }
   // Too few keys for 256 buckets of `radix_msd_min_bucket_items`: the top digit's own
-  // varying bits partition (16 buckets of ~4K).
+  // varying bits partition (16 buckets of ~4K), which fit a bound of 8K items and not one
+  // of 1K (where bits 52-59, ~256 a bucket, would have).
   std::vector<std::uint64_t> few(codes.begin(), codes.begin() + (1u << 16));
-  ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(reference_cache_bytes);
-  CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, few, 0, 64));
-  CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);
+  for (std::uint64_t bound : {std::uint64_t(8192), std::uint64_t(1024)}) {
+    CAPTURE(bound);
+    ooc::CpuSimtDevice device = ooc_test::make_device_with_cache(cache_for_bucket(bound, pair_bytes));
+    CHECK(check_pairs<std::uint64_t, std::uint32_t>(device, few, 0, 64) == (bound == 8192));
+    CHECK(device.kernel_stats().at("radix_sort.largest").launches == 1);
+  }
 }
 
 TEST_CASE("radix sort: the MSD partition digit is the 8 bits that end at the top varying bit") {

@@ -412,6 +412,36 @@ TEST_CASE("setup: resident, streamed and corner geometry give the same bits; tra
     }
 }
 
+TEST_CASE("setup: a scene whose bounds are unknown or not finite gets the bounds pass, and the same codes") {
+  using Mode = ooc::SetupGeometryMode;
+  const ooc::Scene scene = grid_scene(40, 30, 5, false, false);
+  const std::uint64_t n = scene.triangle_count();
+  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+  ooc::Scene unknown[3] = {scene, scene, scene};  // the same storage, other bounds
+  unknown[0].set_bounds(ooc::Aabb::empty());
+  unknown[1].set_bounds(ooc::Aabb{{nan, 0, 0}, {1, 1, 1}});
+  unknown[2].set_bounds(ooc::Aabb{{0, 0, 0}, {inf, 1, 1}});
+  const std::uint64_t big = std::max(ooc::setup_bucket_bytes<ooc::CpuSimtDevice>(n),
+                                     ooc::setup_resident_bytes<ooc::CpuSimtDevice>(scene, n)) + 4096;
+  ooc::CpuSimtDevice device = ooc_test::make_device();
+  for (Mode mode : {Mode::automatic, Mode::streamed, Mode::corners})
+    for (std::uint64_t arena : {big, big / 16}) {
+      CAPTURE(int(mode));
+      CAPTURE(arena);
+      const Setup known = run_setup_mode(device, scene, arena, 0, mode);
+      check_against_serial(scene, known);
+      CHECK_FALSE(known.result.bounds_pass);
+      for (const ooc::Scene& u : unknown) {
+        const Setup s = run_setup_mode(device, u, arena, 0, mode);
+        CHECK(s.result.bounds_pass);
+        CHECK(same_bits(&s.result.bounds, &known.result.bounds, sizeof(ooc::Aabb)));
+        CHECK(same_bits(&s.result.grid, &known.result.grid, sizeof(ooc::Aabb)));
+        CHECK(same_bits(s.codes.data(), known.codes.data(), n * 8));
+        CHECK(same_bits(s.boxes.data(), known.boxes.data(), n * sizeof(ooc::Aabb)));
+      }
+    }
+}
+
 TEST_CASE("setup: the resident scene at the edge of the arena, and errors") {
   using Mode = ooc::SetupGeometryMode;
   const ooc::Scene scene = grid_scene(23, 19, 4, false, false);

@@ -6,7 +6,9 @@
 /// block a root and refit (§5.2.3) — and the refit of the top nodes. The result is the
 /// layout of hlbvh.hpp, equal word for word to `layout_hlbvh` of the in-core reference
 /// tree (DESIGN.md "One tree"), whatever the arena, page size, thread count or request
-/// order.
+/// order. (The reference takes the Morton grid's scene bounds from the triangles; the
+/// build takes the bounds the scene carries, which are those for every loaded scene. A
+/// caller who sets other bounds gets another valid tree.)
 ///
 /// Stage 3's rounds run 3a and 3b back to back on the same roots: 3b reads 3a's local
 /// geometry where it lies in the arena, and the round's treelets and geometry come back

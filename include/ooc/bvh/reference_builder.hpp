@@ -139,7 +139,7 @@ struct ReferenceInput {
   std::vector<std::uint64_t> triangles;  ///< Triangle index at each sorted position.
   std::vector<Aabb> boxes;               ///< Triangle box at each sorted position.
   Aabb bounds = Aabb::empty();           ///< Bounds of every triangle.
-  Aabb centroid_bounds = Aabb::empty();  ///< Bounds of the centroids (what the codes quantize).
+  Aabb centroid_bounds = Aabb::empty();  ///< Bounds of the centroids (the codes quantize against them on `MortonGrid::centroid_bounds`).
 };
 
 /// The serial CPU path from triangles to sorted input: boxes, centroids (as the setup

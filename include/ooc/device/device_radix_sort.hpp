@@ -7,10 +7,11 @@
 /// which no key differs are no passes at all (60-bit Morton codes in 64-bit words, small
 /// ranges), and the most significant varying digit is known. Then one of two paths:
 ///
-/// MSD path, when the buckets of the 8 bits that end at the highest varying bit are large
-/// enough on average to pay for a block each and the largest fits a share of the device's
-/// cache (`radix_sort.largest` reads the largest back): one memory pass (the LSD pass
-/// below, by those bits) partitions the items stably into up to 256 buckets, then `radix_sort.buckets`
+/// MSD path, when the buckets of the 8 bits that end at the highest varying bit (with
+/// fewer keys, of the top digit's varying bits alone: `radix_msd_partition_shift`) are
+/// large enough on average to pay for a block each and the largest fits a share of the
+/// device's cache (`radix_sort.largest` reads the largest back): one memory pass (the LSD
+/// pass below, by those bits) partitions the items stably into up to 256 buckets, then `radix_sort.buckets`
 /// sorts each bucket by the bits below, one block a bucket, with passes that stay in the
 /// cache (random 64-bit keys: one pass through memory instead of eight).
 ///
@@ -181,8 +182,8 @@ struct RadixVaryingReduceKernel {
   }
 };
 
-/// Between passes 2 and 3 of the most significant varying digit: `*largest` = the most
-/// items one digit holds (the largest bucket the partition by that digit would make),
+/// Between passes 2 and 3 of the MSD path's partition digit: `*largest` = the most items
+/// one digit value holds (the largest bucket the partition by that digit would make),
 /// from the scanned histogram; one block of 256 threads, one per digit.
 struct RadixLargestDigitKernel {
   static constexpr std::uint32_t block_threads = radix_digits;

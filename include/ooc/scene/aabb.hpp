@@ -1,6 +1,6 @@
 /// \file
 /// Points and axis-aligned boxes in single precision: the scene's bounds, a triangle's box
-/// and the centroid bounds the Morton codes quantize against. Plain data, usable in kernels.
+/// and the boxes the Morton codes quantize against. Plain data, usable in kernels.
 #pragma once
 
 #include <cmath>

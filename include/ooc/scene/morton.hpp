@@ -1,6 +1,6 @@
 /// \file
-/// 60-bit Morton codes (20 bits per axis) of triangle centroids against the centroid
-/// bounds, as HLBVH sorts them (§5, [PL10]). Quantization is robust: it runs in double so
+/// 60-bit Morton codes (20 bits per axis) of triangle centroids on a grid over a box (the
+/// scene's bounds, or the centroids' own: `MortonGrid`), as HLBVH sorts them (§5, [PL10]). Quantization is robust: it runs in double so
 /// that extents near 2 * FLT_MAX do not overflow, an axis with zero extent quantizes to 0,
 /// and every value is clamped into [0, 2^20 - 1] (NaN to 0), so a code is always < 2^60.
 #pragma once
@@ -33,17 +33,17 @@ enum class MortonGrid {
 /// 60-bit layout: a cell's low 20 - b bits are cleared, so codes of one coarse cell are
 /// equal and the tree splits them by count. Plain data, passed to kernels by value.
 struct MortonQuantizer {
-  double lo[3];     ///< Centroid bounds' smallest corner.
+  double lo[3];     ///< The grid box's smallest corner.
   double scale[3];  ///< cells / extent, or 0 for an axis with zero extent.
   std::uint32_t keep_mask = morton_cells - 1;  ///< The cell bits kept (the top b of 20).
 
-  /// The quantizer of `centroid_bounds` (an empty box quantizes everything to cell 0).
-  OOC_HD static MortonQuantizer of(const Aabb& centroid_bounds, std::uint32_t bits_per_axis = morton_bits_per_axis) {
+  /// The quantizer of a grid over `box` (an empty box quantizes everything to cell 0).
+  OOC_HD static MortonQuantizer of(const Aabb& box, std::uint32_t bits_per_axis = morton_bits_per_axis) {
     MortonQuantizer q;
     const std::uint32_t bits = bits_per_axis < 1 ? 1 : (bits_per_axis > morton_bits_per_axis ? morton_bits_per_axis : bits_per_axis);
     q.keep_mask = (morton_cells - 1) & ~((1u << (morton_bits_per_axis - bits)) - 1u);
     for (int a = 0; a < 3; ++a) {
-      double lo = centroid_bounds.lo[a], hi = centroid_bounds.hi[a];
+      double lo = box.lo[a], hi = box.hi[a];
       double extent = hi - lo;  // exact enough in double, never overflows for floats
       q.lo[a] = lo;
       q.scale[a] = (extent > 0.0 && extent < 1e300) ? double(morton_cells) / extent : 0.0;
@@ -82,9 +82,9 @@ OOC_HD inline std::uint64_t morton60(const Vec3f& c, const MortonQuantizer& q) {
 }
 
 /// Scalar reference for tests: the same quantization, interleaved one bit at a time.
-inline std::uint64_t morton60_reference(const Vec3f& c, const Aabb& centroid_bounds,
+inline std::uint64_t morton60_reference(const Vec3f& c, const Aabb& box,
                                         std::uint32_t bits_per_axis = morton_bits_per_axis) {
-  MortonQuantizer q = MortonQuantizer::of(centroid_bounds, bits_per_axis);
+  MortonQuantizer q = MortonQuantizer::of(box, bits_per_axis);
   std::uint32_t cells[3] = {q.cell(c.x, 0), q.cell(c.y, 1), q.cell(c.z, 2)};
   std::uint64_t code = 0;
   for (int bit = int(morton_bits_per_axis) - 1; bit >= 0; --bit)

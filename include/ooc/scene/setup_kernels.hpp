@@ -1,19 +1,23 @@
 /// \file
-/// The setup stage of the build ("AABBs & Morton codes setup", Table 3 of §7): the bounds
-/// of the scene and of the triangle centroids, then each triangle's box, centroid and
-/// 60-bit Morton code. Both passes run on the device through the arena. When the scene's
-/// indices and the vertex range they reference fit beside the outputs, they are uploaded
-/// once and both passes read corners through the index buffer on the device (traffic up =
-/// the scene's bytes). Otherwise the scene streams bucket by bucket: a bucket goes up as its
-/// index slice plus the vertex range it references when that is smaller than its corners
-/// (9 floats a triangle), else as gathered corners; pass 2 starts with pass 1's last bucket,
-/// still resident. So a scene of any size goes through an arena of any capacity that holds
-/// one bucket, and the results do not depend on how it went up.
+/// The setup stage of the build ("AABBs & Morton codes setup", Table 3 of §7): each
+/// triangle's box, centroid and 60-bit Morton code on a grid over the scene's bounds, which
+/// a loaded scene carries (§5); only a grid over the centroid bounds, or a scene whose
+/// bounds are unknown, takes a first pass that reduces the bounds of the scene and of the
+/// centroids (`MortonGrid`). The passes run on the device through the arena. When the
+/// scene's indices and the vertex range they reference fit beside the outputs, they are
+/// uploaded once and the passes read corners through the index buffer on the device
+/// (traffic up = the scene's bytes). Otherwise the scene streams bucket by bucket: a bucket
+/// goes up as its index slice plus the vertex range it references when that is smaller
+/// than its corners (9 floats a triangle), else as gathered corners; after a first pass,
+/// the second starts with its last bucket, still resident. So a scene of any size goes
+/// through an arena of any capacity that holds one bucket, and the results do not depend
+/// on how it went up.
 #pragma once
 
 #include <omp.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <stdexcept>
@@ -289,7 +293,7 @@ struct TriangleSetupKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
   SetupGeometry geometry;     ///< The triangles' corners, in device memory.
   std::uint64_t n;            ///< Triangles.
-  MortonQuantizer quantizer;  ///< Of the whole scene's centroid bounds.
+  MortonQuantizer quantizer;  ///< Of the Morton grid (`SetupResult::grid`).
   Aabb* boxes;                ///< Out: n boxes (device), or nullptr.
   Vec3f* centroids;           ///< Out: n centroids (device), or nullptr.
   std::uint64_t* codes;       ///< Out: n Morton codes (device).
@@ -316,7 +320,7 @@ struct CentroidCodesKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
   const Vec3f* centroids;     ///< n centroids (device).
   std::uint64_t n;            ///< Triangles.
-  MortonQuantizer quantizer;  ///< Of the whole scene's centroid bounds.
+  MortonQuantizer quantizer;  ///< Of the Morton grid (`SetupResult::grid`).
   std::uint64_t* codes;       ///< Out: n Morton codes (device).
 
   /// Runs one block.
@@ -487,8 +491,10 @@ std::uint64_t largest_fitting(std::uint64_t n, std::uint64_t room, const Bytes& 
 
 /// Runs the setup stage over `scene` on the arena's device: pass 1 reduces the scene and
 /// centroid bounds when the grid needs them (`SetupConfig::grid`: the centroid bounds, or
-/// the scene bounds of a scene that does not carry them, an empty `Scene::bounds`), pass 2
-/// writes boxes, centroids and codes to `outputs`. The geometry
+/// the scene bounds of a scene that does not carry them, a `Scene::bounds` empty or not
+/// finite), pass 2
+/// writes boxes, centroids and codes to `outputs` (whose contents are unspecified when it
+/// throws). The geometry
 /// goes up once when it fits (`SetupGeometryMode`), else bucket by bucket. Bit-identical
 /// for any mode, bucket size, arena capacity, thread count and thread order. Throws
 /// ArenaOverflow when not even a one-triangle bucket fits (or, `resident`, when the scene
@@ -505,8 +511,14 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   const TriangleView view = scene.view();
   const std::uint64_t index_bytes = view.index_bytes;
   const SetupGeometryMode mode = config.geometry;
-  // Pass 1 runs unless the grid is the scene's bounds and the scene carries them.
-  const bool bounds_pass = config.grid == MortonGrid::centroid_bounds || scene.bounds().is_empty();
+  // Pass 1 runs unless the grid is the scene's bounds and the scene carries them (a box
+  // that is empty or not finite, which no loader gives, counts as unknown: on a NaN side
+  // the grid would put every code in one cell on that axis).
+  const Aabb carried = scene.bounds();
+  bool known = true;
+  for (int a = 0; a < 3; ++a)
+    known = known && std::isfinite(carried.lo[a]) && std::isfinite(carried.hi[a]) && carried.lo[a] <= carried.hi[a];
+  const bool bounds_pass = config.grid == MortonGrid::centroid_bounds || !known;
   result.bounds_pass = bounds_pass;
   if (!bounds_pass) result.bounds = scene.bounds();
 
