@@ -11,9 +11,10 @@
 /// fewer keys, of the top digit's varying bits alone: `radix_msd_partition_shift`) are
 /// large enough on average to pay for a block each and the largest fits a share of the
 /// device's cache (`radix_sort.largest` reads the largest back): one memory pass (the LSD
-/// pass below, by those bits) partitions the items stably into up to 256 buckets, then `radix_sort.buckets`
-/// sorts each bucket by the bits below, one block a bucket, with passes that stay in the
-/// cache (random 64-bit keys: one pass through memory instead of eight).
+/// pass below, by those bits) partitions the items stably into up to 256 buckets, then
+/// `radix_sort.buckets` sorts each bucket by the bits below, one block a bucket, with
+/// passes that stay in the cache (random 64-bit keys: one pass through memory instead of
+/// eight).
 ///
 /// LSD path otherwise (small inputs, skewed keys): a pass a varying digit, each three
 /// launches, as in Merrill and Grimshaw, "High Performance and Scalable Radix Sorting"

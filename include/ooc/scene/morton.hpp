@@ -1,8 +1,9 @@
 /// \file
 /// 60-bit Morton codes (20 bits per axis) of triangle centroids on a grid over a box (the
-/// scene's bounds, or the centroids' own: `MortonGrid`), as HLBVH sorts them (§5, [PL10]). Quantization is robust: it runs in double so
-/// that extents near 2 * FLT_MAX do not overflow, an axis with zero extent quantizes to 0,
-/// and every value is clamped into [0, 2^20 - 1] (NaN to 0), so a code is always < 2^60.
+/// scene's bounds, or the centroids' own: `MortonGrid`), as HLBVH sorts them (§5, [PL10]).
+/// Quantization is robust: it runs in double so that extents near 2 * FLT_MAX do not
+/// overflow, an axis with zero extent quantizes to 0, and every value is clamped into
+/// [0, 2^20 - 1] (NaN to 0), so a code is always < 2^60.
 #pragma once
 
 #include <cstdint>

@@ -492,10 +492,8 @@ std::uint64_t largest_fitting(std::uint64_t n, std::uint64_t room, const Bytes& 
 /// Runs the setup stage over `scene` on the arena's device: pass 1 reduces the scene and
 /// centroid bounds when the grid needs them (`SetupConfig::grid`: the centroid bounds, or
 /// the scene bounds of a scene that does not carry them, a `Scene::bounds` empty or not
-/// finite), pass 2
-/// writes boxes, centroids and codes to `outputs` (whose contents are unspecified when it
-/// throws). The geometry
-/// goes up once when it fits (`SetupGeometryMode`), else bucket by bucket. Bit-identical
+/// finite), pass 2 writes boxes, centroids and codes to `outputs` (whose contents are
+/// unspecified when it throws). The geometry goes up once when it fits (`SetupGeometryMode`), else bucket by bucket. Bit-identical
 /// for any mode, bucket size, arena capacity, thread count and thread order. Throws
 /// ArenaOverflow when not even a one-triangle bucket fits (or, `resident`, when the scene
 /// does not), and leaves the arena as it found it.
@@ -520,7 +518,7 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
     known = known && std::isfinite(carried.lo[a]) && std::isfinite(carried.hi[a]) && carried.lo[a] <= carried.hi[a];
   const bool bounds_pass = config.grid == MortonGrid::centroid_bounds || !known;
   result.bounds_pass = bounds_pass;
-  if (!bounds_pass) result.bounds = scene.bounds();
+  if (!bounds_pass) result.bounds = carried;
 
   // Resident or streamed: resident when asked, or (automatic, no bucket given) when the
   // indices, their vertex range and outputs for enough triangles fit the largest free block.
@@ -590,7 +588,7 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   if (bounds_pass) keys = scope.template allocate<std::uint32_t>(bounds_slot_count, "setup.bounds_keys");
 
   // Streamed: brings bucket `b` up, as its index slice and vertex range when those are
-  // smaller than its corners, else as corners (pass 1 decides, pass 2 repeats the choice);
+  // smaller than its corners, else as corners (its first pass decides, pass 2 after a pass 1 repeats the choice);
   // returns where the kernels read it.
   auto load_bucket = [&](std::uint64_t b, bool first_pass) {
     const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
