@@ -588,8 +588,8 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
   if (bounds_pass) keys = scope.template allocate<std::uint32_t>(bounds_slot_count, "setup.bounds_keys");
 
   // Streamed: brings bucket `b` up, as its index slice and vertex range when those are
-  // smaller than its corners, else as corners (its first pass decides, pass 2 after a pass 1 repeats the choice);
-  // returns where the kernels read it.
+  // smaller than its corners, else as corners (the bucket's first load decides, a second
+  // repeats the choice); returns where the kernels read it.
   auto load_bucket = [&](std::uint64_t b, bool first_pass) {
     const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
     const std::uint64_t corner_bytes = 3 * count * sizeof(Vec3f);
