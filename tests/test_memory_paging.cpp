@@ -27,6 +27,7 @@ struct PagedGather {
   ooc::PagedView<std::uint32_t> out;
   std::uint32_t* status;
   std::uint64_t n;
+  bool prefetch_far = false;  ///< Hint the element half the array away first (`PagedView::prefetch`).
   template <class Block>
   void operator()(Block& block, ooc::NoShared&) const {
     block.phase([&](std::uint32_t t) {
@@ -35,6 +36,7 @@ struct PagedGather {
       const std::uint32_t me = std::uint32_t(i);
       std::uint32_t j = 0, v = 0;
       if (!idx.read(block, i, me, j)) return;
+      if (prefetch_far) src.prefetch(block, (j + src.size / 2) % src.size);
       if (!src.read(block, j, me, v)) return;
       if (!out.write(block, i, me, 3 * v + 1)) return;
       status[i] = 0;
@@ -96,17 +98,17 @@ std::vector<std::uint32_t> make_idx(const GatherSetup& s) {
 /// One run of `PagedGather` over `threads` threads through `driver`.
 ooc::PagingStats drive_gather(Device& device, ooc::RoundDriver<Device>& driver, std::uint64_t threads,
                               ooc::PagedArray<std::uint32_t, Device>& a_idx, ooc::PagedArray<std::uint32_t, Device>& a_src,
-                              ooc::PagedArray<std::uint32_t, Device>& a_out) {
+                              ooc::PagedArray<std::uint32_t, Device>& a_out, bool prefetch_far = false) {
   return driver.run(
       "gather", threads,
       [&](const ooc::PagingRound& round) {
         device.launch(round.label, ooc::blocks_for(threads, PagedGather::block_threads),
-                      PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, threads});
+                      PagedGather{a_idx.view(), a_src.view(), a_out.view(), round.status.data, threads, prefetch_far});
       },
       a_src, a_idx, a_out);
 }
 
-GatherResult run_gather(const GatherSetup& s, ooc::PagingConfig config, Device& device) {
+GatherResult run_gather(const GatherSetup& s, ooc::PagingConfig config, Device& device, bool prefetch_far = false) {
   auto src = make_src(s.src_size);
   auto idx = make_idx(s);
   GatherResult r;
@@ -116,7 +118,7 @@ GatherResult run_gather(const GatherSetup& s, ooc::PagingConfig config, Device& 
   ooc::PagedArray<std::uint32_t, Device> a_idx(arena, idx.data(), idx.size(), s.idx_slots, s.small_page, "idx");
   ooc::PagedArray<std::uint32_t, Device> a_out(arena, r.out.data(), r.out.size(), s.out_slots, s.small_page, "out");
   ooc::RoundDriver<Device> driver(arena, config);
-  r.stats = drive_gather(device, driver, s.threads, a_idx, a_src, a_out);
+  r.stats = drive_gather(device, driver, s.threads, a_idx, a_src, a_out, prefetch_far);
   r.peak = arena.peak();
   CHECK(arena.peak() <= arena.capacity());
   return r;
@@ -163,6 +165,20 @@ TEST_CASE("paged gather over an array 100x the arena equals the in-core result")
     }
   }
   CHECK(run_gather(small, {}, device).out == oracle);
+}
+
+TEST_CASE("a prefetch hint requests no page and changes nothing") {
+  auto device = ooc_test::make_device();
+  for (bool resident : {false, true}) {
+    CAPTURE(resident);
+    const GatherSetup s = resident ? everything_resident(GatherSetup{}) : GatherSetup{};
+    const GatherResult plain = run_gather(s, {}, device);
+    const GatherResult hinted = run_gather(s, {}, device, true);
+    CHECK(hinted.out == gather_oracle(s));
+    CHECK(hinted.stats.rounds == plain.stats.rounds);
+    CHECK(hinted.stats.pages_uploaded == plain.stats.pages_uploaded);
+    CHECK(hinted.stats.pages_written_back == plain.stats.pages_written_back);
+  }
 }
 
 TEST_CASE("eviction policies: identical results, different traffic") {

@@ -105,6 +105,11 @@ TEST_CASE("morton: the fast code equals the bit-by-bit reference, and quantizati
   // Spread against a bit loop on every single bit and on random cells.
   for (std::uint32_t bit = 0; bit < 20; ++bit) CHECK(ooc::morton_spread20(1u << bit) == (std::uint64_t(1) << (3 * bit)));
   CHECK(ooc::morton_spread20(0xFFFFFFFFu) == 0x0249249249249249ull);  // only the low 20 bits count
+  // The host's table against the shifts (CUDA's), on every 20-bit value.
+  std::uint64_t spread_mismatch = 0;
+  for (std::uint32_t v = 0; v < ooc::morton_cells; ++v)
+    spread_mismatch += ooc::morton_spread20(v) == ooc::detail::morton_spread20_bits(v) ? 0 : 1;
+  CHECK(spread_mismatch == 0);
   CHECK(ooc::morton60_of_cells(0xFFFFF, 0xFFFFF, 0xFFFFF) == (std::uint64_t(1) << 60) - 1);
   CHECK(ooc::morton60_of_cells(1, 0, 0) == 4);
   CHECK(ooc::morton60_of_cells(0, 1, 0) == 2);

@@ -105,10 +105,16 @@ struct PagedGatherKernel {
   T* out;                      ///< One value a slot.
   std::uint32_t* status;       ///< Round-driver flags.
   std::uint64_t slots;         ///< Slots.
+  /// How many slots ahead a thread hints its source (`PagedView::prefetch`; 0: none). A
+  /// scattered gather — VI, the sorted triangles' rows of the index buffer — waits on
+  /// nearly every read, which a hint a block's worth ahead overlaps (4M triangles, in-core:
+  /// `stage3a.vi.round` 30-36 ms, 15-20 ms with 32); a sequential one (STI) needs none.
+  std::uint32_t prefetch_ahead = 0;
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
       const std::uint64_t k = block.global_thread(t);
+      if (prefetch_ahead != 0 && k + prefetch_ahead < slots) src.prefetch(block, index[k + prefetch_ahead]);
       if (k >= slots || status[k] == 0) return;
       T value;
       if (!src.read(block, index[k], std::uint32_t(k), value)) return;
@@ -463,7 +469,7 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
         [&](const PagingRound& round) {
           device.launch(round.label, blocks_for(m, detail::PagedGatherKernel<TriangleIndices>::block_threads),
                         detail::PagedGatherKernel<TriangleIndices>{sti.data, indices.view(), vi.data,
-                                                                   round.status.data, m});
+                                                                   round.status.data, m, 32});
         },
         indices));
   }

@@ -66,6 +66,13 @@ struct PagedView {
     }
     return pool + ((std::uint64_t(page_entry::slot(e)) << page_shift) | offset_of(i));
   }
+  /// Hints that element `i` will be read soon: when its page is in-core, its address is
+  /// prefetched (`OOC_PREFETCH`); nothing is requested or changed, whatever the page.
+  template <class Block>
+  OOC_HD OOC_FORCE_INLINE void prefetch(Block& block, std::uint64_t i) const {
+    const std::uint32_t e = block.atomic_load(table + page_of(i));
+    if (page_entry::in_core(e)) OOC_PREFETCH(pool + ((std::uint64_t(page_entry::slot(e)) << page_shift) | offset_of(i)));
+  }
   /// True when element `i`'s page is in-core; else requests it and returns false.
   template <class Block>
   OOC_HD OOC_FORCE_INLINE bool require(Block& block, std::uint64_t i, std::uint32_t thread) const {

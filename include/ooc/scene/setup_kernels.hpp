@@ -148,6 +148,16 @@ struct SetupGeometry {
       return corner_box(vertex(a), vertex(b), vertex(c));
     }
   }
+  /// Hints that triangle `i`'s corners will be read soon (`OOC_PREFETCH`; indexed forms
+  /// only: gathered corners are read in sequence).
+  template <SetupForm Form>
+  OOC_HD void prefetch(std::uint64_t i) const {
+    if constexpr (Form != SetupForm::corners) {
+      using Index = std::conditional_t<Form == SetupForm::indices32, std::uint32_t, std::uint64_t>;
+      const Index* t = static_cast<const Index*>(indices) + 3 * i;
+      for (std::uint32_t c = 0; c < 3; ++c) OOC_PREFETCH(positions + 3 * (std::uint64_t(t[c]) - vertex_base));
+    }
+  }
 #if OOC_BOX_LANES
   /// `box<Form>(i)` as its two sides in lanes (box_lanes.hpp): lo and hi, x y z.
   template <SetupForm Form>
@@ -291,6 +301,11 @@ struct SceneBoundsKernel {
 template <SetupForm Form>
 struct TriangleSetupKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
+  /// Triangles ahead whose corners a thread hints (`SetupGeometry::prefetch`): the indexed
+  /// forms gather their vertices, and on the CPU back end a block's threads run in turn,
+  /// so the hint overlaps the loads of the next sixteen (4M triangles, in-core:
+  /// `setup.triangles` 46-61 ms, 38-46 ms with it).
+  static constexpr std::uint32_t prefetch_ahead = 16;
   SetupGeometry geometry;     ///< The triangles' corners, in device memory.
   std::uint64_t n;            ///< Triangles.
   MortonQuantizer quantizer;  ///< Of the Morton grid (`SetupResult::grid`).
@@ -303,6 +318,7 @@ struct TriangleSetupKernel {
   OOC_HD void operator()(Block& block, NoShared&) const {
     block.phase([&](std::uint32_t t) {
       const std::uint64_t i = block.global_thread(t);
+      if (i + prefetch_ahead < n) geometry.template prefetch<Form>(i + prefetch_ahead);
       if (i >= n) return;
       const Aabb box = geometry.template box<Form>(i);
       const Vec3f centroid = triangle_centroid(box);
