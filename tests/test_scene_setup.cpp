@@ -130,6 +130,25 @@ TEST_CASE("morton: the fast code equals the bit-by-bit reference, and quantizati
   CHECK(q.cell(-5.0f, 1) == 0);                           // below: clamped
   CHECK(q.cell(7.0f, 1) == ooc::morton_cells - 1);        // above: clamped
   CHECK(q.cell(std::numeric_limits<float>::quiet_NaN(), 2) == 0);
+  // The code's lanes (SSE2 hosts) against `cell` axis by axis at the clamps and special
+  // values, on the unit grid, a coarse one, one with a flat axis and a NaN corner.
+  {
+    const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+    const float values[] = {0.0f, -0.0f, 1.0f, 0.5f, -5.0f, 7.0f, nan, inf, -inf, 1e-30f, 0.99999994f,
+                            std::nextafter(0.5f, 0.0f), 1e30f, -1e30f};
+    const ooc::MortonQuantizer grids[] = {q, ooc::MortonQuantizer::of(unit, 7),
+                                          ooc::MortonQuantizer::of(ooc::Aabb{{0, 0, 3}, {1, 1, 3}}),
+                                          ooc::MortonQuantizer::of(ooc::Aabb{{nan, 0, 0}, {1, nan, 1}})};
+    std::uint64_t lane_mismatch = 0;
+    for (const ooc::MortonQuantizer& g : grids)
+      for (float x : values)
+        for (float y : values)
+          for (float z : values)
+            lane_mismatch += ooc::morton60({x, y, z}, g) == ooc::morton60_of_cells(g.cell(x, 0), g.cell(y, 1), g.cell(z, 2))
+                                 ? 0
+                                 : 1;
+    CHECK(lane_mismatch == 0);
+  }
   // Zero extent: every centroid in cell 0 on that axis.
   const ooc::MortonQuantizer flat = ooc::MortonQuantizer::of(ooc::Aabb{{0, 0, 3}, {1, 1, 3}});
   CHECK(flat.scale[2] == 0.0);

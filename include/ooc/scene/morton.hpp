@@ -10,6 +10,7 @@
 
 #include "ooc/config.hpp"
 #include "ooc/scene/aabb.hpp"
+#include "ooc/scene/box_lanes.hpp"
 
 namespace ooc {
 
@@ -104,9 +105,24 @@ OOC_HD inline std::uint64_t morton60_of_cells(std::uint32_t x, std::uint32_t y, 
   return (morton_spread20(x) << 2) | (morton_spread20(y) << 1) | morton_spread20(z);
 }
 
-/// The 60-bit Morton code of centroid `c`.
+/// The 60-bit Morton code of centroid `c`. Where the host has SSE2, x and y quantize in
+/// the two lanes of one register: the same subtraction and product in double, and the
+/// clamps as max(t, 0) (a NaN gives 0, as `cell`'s test does) and min(t, 2^20 - 1) before
+/// the truncation, so the cells are `cell`'s bits.
 OOC_HD inline std::uint64_t morton60(const Vec3f& c, const MortonQuantizer& q) {
+#if OOC_BOX_LANES
+  const __m128d zero = _mm_setzero_pd(), last = _mm_set1_pd(double(morton_cells - 1));
+  __m128d xy = _mm_mul_pd(_mm_sub_pd(_mm_set_pd(double(c.y), double(c.x)), _mm_loadu_pd(q.lo)), _mm_loadu_pd(q.scale));
+  __m128d z = _mm_mul_sd(_mm_sub_sd(_mm_set_sd(double(c.z)), _mm_load_sd(q.lo + 2)), _mm_load_sd(q.scale + 2));
+  xy = _mm_min_pd(_mm_max_pd(xy, zero), last);
+  z = _mm_min_sd(_mm_max_sd(z, zero), last);
+  const __m128i cells = _mm_cvttpd_epi32(xy);
+  const std::uint32_t x = std::uint32_t(_mm_cvtsi128_si32(cells)) & q.keep_mask;
+  const std::uint32_t y = std::uint32_t(_mm_cvtsi128_si32(_mm_shuffle_epi32(cells, 1))) & q.keep_mask;
+  return morton60_of_cells(x, y, std::uint32_t(_mm_cvttsd_si32(z)) & q.keep_mask);
+#else
   return morton60_of_cells(q.cell(c.x, 0), q.cell(c.y, 1), q.cell(c.z, 2));
+#endif
 }
 
 /// Scalar reference for tests: the same quantization, interleaved one bit at a time.
