@@ -95,6 +95,9 @@ struct MarkRootHeadsKernel {
   }
 };
 
+/// Slots ahead that VI's gather hints when its pool outgrows the device's cache.
+inline constexpr std::uint32_t vi_prefetch_ahead = 32;
+
 /// out[k] = src[index[k]], through paging: STI from the sorted ids at TIP, and VI from
 /// the index buffer at STI.
 template <class T>
@@ -107,8 +110,8 @@ struct PagedGatherKernel {
   std::uint64_t slots;         ///< Slots.
   /// How many slots ahead a thread hints its source (`PagedView::prefetch`; 0: none). A
   /// scattered gather — VI, the sorted triangles' rows of the index buffer — waits on
-  /// nearly every read, which a hint a block's worth ahead overlaps (4M triangles, in-core:
-  /// `stage3a.vi.round` 30-36 ms, 15-20 ms with 32); a sequential one (STI) needs none.
+  /// nearly every read, which a hint a quarter of a block ahead overlaps (4M triangles,
+  /// in-core: `stage3a.vi.round` 29 ms, 14.5 ms with 32); a sequential one (STI) needs none.
   std::uint32_t prefetch_ahead = 0;
   template <class Block>
   OOC_HD void operator()(Block& block, NoShared&) const {
@@ -464,12 +467,17 @@ RoundGeometry split_round_geometry(DeviceArena<Device>& arena, ArenaScope<Device
   }
   {
     auto& indices = pools.indices;
+    // Hints pay where the pool outgrows the device's cache (an arena that holds the
+    // scene); a pool that fits it has its pages at hand, and the hints cost their reads
+    // (1/16 of the 4M shelves: `stage3a.vi.round` 21-26 ms without, 30-31 ms with).
+    const bool scattered = indices.slots() * indices.page_elements() * sizeof(TriangleIndices) > device.cache_bytes();
+    const std::uint32_t ahead = scattered ? detail::vi_prefetch_ahead : 0u;
     account(driver.run(
         "stage3a.vi", m,
         [&](const PagingRound& round) {
           device.launch(round.label, blocks_for(m, detail::PagedGatherKernel<TriangleIndices>::block_threads),
                         detail::PagedGatherKernel<TriangleIndices>{sti.data, indices.view(), vi.data,
-                                                                   round.status.data, m, 32});
+                                                                   round.status.data, m, ahead});
         },
         indices));
   }
