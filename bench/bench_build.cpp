@@ -20,6 +20,7 @@
 #include <benchmark/benchmark.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -77,11 +78,21 @@ void set_counters(benchmark::State& state, std::uint64_t triangles, double sah) 
   state.counters["sah"] = sah;
 }
 
-// Builds `scene` once an iteration; the last build and its statistics.
+// Builds `scene` once an iteration; the last build and its statistics. One build comes
+// first, untimed, its seconds reported as `first_build_ms`: it maps the arena's pages,
+// which a GPU's memory has from its allocation on, while the CPU back end's come from the
+// OS at their first write, zero-filled. Each benchmark run makes its own arena, and a run
+// times only two or three builds, so without it the first write of the arena (560 MiB for
+// 4M triangles in-core, about 0.2 s on the 2-core VM) was a third of a run's builds.
+// The host arrays each build allocates (its codes, the segments) stay in the timed builds,
+// as Embree's allocations stay in its commits.
 template <class Device>
 ooc::Hlbvh timed_builds(benchmark::State& state, ooc::DeviceArena<Device>& arena, const ooc::Scene& scene,
                         const ooc::HlbvhBuildConfig& config, ooc::HlbvhBuildStats& stats) {
-  ooc::Hlbvh h;
+  const auto start = std::chrono::steady_clock::now();
+  ooc::Hlbvh h = ooc::build_hlbvh(arena, scene, config);
+  state.counters["first_build_ms"] =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   for (auto _ : state) {
     h = ooc::Hlbvh{};
     h = ooc::build_hlbvh(arena, scene, config, &stats);
