@@ -83,7 +83,8 @@ void set_counters(benchmark::State& state, std::uint64_t triangles, double sah) 
 // which a GPU's memory has from its allocation on, while the CPU back end's come from the
 // OS at their first write, zero-filled. Each benchmark run makes its own arena, and a run
 // times only two or three builds, so without it the first write of the arena (560 MiB for
-// 4M triangles in-core, about 0.2 s on the 2-core VM) was a third of a run's builds.
+// 4M triangles in-core) was one of a run's builds: about 0.1 s of the run's mean on the
+// 2-core VM.
 // The host arrays each build allocates (its codes, the segments) stay in the timed builds,
 // as Embree's allocations stay in its commits.
 template <class Device>

@@ -93,6 +93,25 @@ TEST_CASE("hlbvh build: the bunny equals the reference layout for every arena, p
   }
 }
 
+TEST_CASE("hlbvh build: the gathers' prefetch hints change nothing (a device cache the pools outgrow)") {
+  // Stage 3a's VI gather hints only when its pool is larger than the device's cache, which
+  // no test scene reaches on the machine's own: a 4 KiB cache turns the hints on (and the
+  // radix sort's streaming path), and the tree must still be the reference's.
+  const ooc::Scene scene = bunny();
+  Device device = ooc_test::make_device_with_cache(4096);
+  for (std::uint32_t page : {1024u, 16384u}) {
+    CAPTURE(page);
+    const Oracle o = oracle(scene, 1, page);
+    ooc::HlbvhBuildConfig config;
+    config.page_elements = page;
+    for (std::uint64_t arena : {64ull << 20, 6ull << 20}) {
+      CAPTURE(arena);
+      const ooc::Hlbvh h = build(device, scene, arena, config);
+      CHECK(layout_difference(h, o.layout) == "");
+    }
+  }
+}
+
 TEST_CASE("hlbvh build: procedural extremes equal the reference layout") {
   Device device = ooc_test::make_device();
   // Thousands of identical triangles (duplicate codes split by count), a flat scene, a

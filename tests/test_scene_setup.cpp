@@ -135,8 +135,11 @@ TEST_CASE("morton: the fast code equals the bit-by-bit reference, and quantizati
   {
     const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
     const float values[] = {0.0f, -0.0f, 1.0f, 0.5f, -5.0f, 7.0f, nan, inf, -inf, 1e-30f, 0.99999994f,
-                            std::nextafter(0.5f, 0.0f), 1e30f, -1e30f};
+                            1.0f - 0x1p-20f, 1.0f - 0x1p-21f, std::nextafter(0.5f, 0.0f), 1e30f, -1e30f,
+                            2.25f, -0.75f, 6.5f};
+    // Grids whose axes differ (a swapped lane shows), a coarse one, a flat axis, NaN bounds.
     const ooc::MortonQuantizer grids[] = {q, ooc::MortonQuantizer::of(unit, 7),
+                                          ooc::MortonQuantizer::of(ooc::Aabb{{-1, 2, 0}, {3, 2.5f, 7}}),
                                           ooc::MortonQuantizer::of(ooc::Aabb{{0, 0, 3}, {1, 1, 3}}),
                                           ooc::MortonQuantizer::of(ooc::Aabb{{nan, 0, 0}, {1, nan, 1}})};
     std::uint64_t lane_mismatch = 0;

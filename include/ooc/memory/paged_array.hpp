@@ -67,11 +67,19 @@ struct PagedView {
     return pool + ((std::uint64_t(page_entry::slot(e)) << page_shift) | offset_of(i));
   }
   /// Hints that element `i` will be read soon: when its page is in-core, its address is
-  /// prefetched (`OOC_PREFETCH`); nothing is requested or changed, whatever the page.
+  /// prefetched (`OOC_PREFETCH`); nothing is requested or changed, whatever the page, and
+  /// an `i` past the array is ignored. Nothing at all in CUDA device code, which has no
+  /// such hint (the table's load would be a wasted read).
   template <class Block>
   OOC_HD OOC_FORCE_INLINE void prefetch(Block& block, std::uint64_t i) const {
+#if defined(__CUDA_ARCH__)
+    (void)block;
+    (void)i;
+#else
+    if (i >= size) return;
     const std::uint32_t e = block.atomic_load(table + page_of(i));
     if (page_entry::in_core(e)) OOC_PREFETCH(pool + ((std::uint64_t(page_entry::slot(e)) << page_shift) | offset_of(i)));
+#endif
   }
   /// True when element `i`'s page is in-core; else requests it and returns false.
   template <class Block>

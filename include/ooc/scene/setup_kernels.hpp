@@ -303,8 +303,8 @@ struct TriangleSetupKernel {
   static constexpr std::uint32_t block_threads = 256;  ///< Threads per block.
   /// Triangles ahead whose corners a thread hints (`SetupGeometry::prefetch`): the indexed
   /// forms gather their vertices, and on the CPU back end a block's threads run in turn,
-  /// so the hint overlaps the loads of the next sixteen (4M triangles, in-core:
-  /// `setup.triangles` 46-61 ms, 38-46 ms with it).
+  /// so the hint overlaps the loads of the next sixteen (4M triangles, in-core, the hint
+  /// alone: `setup.triangles` 46-61 ms, 38-46 ms with it).
   static constexpr std::uint32_t prefetch_ahead = 16;
   SetupGeometry geometry;     ///< The triangles' corners, in device memory.
   std::uint64_t n;            ///< Triangles.
