@@ -130,8 +130,7 @@ TEST_CASE("morton: the fast code equals the bit-by-bit reference, and quantizati
   CHECK(q.cell(-5.0f, 1) == 0);                           // below: clamped
   CHECK(q.cell(7.0f, 1) == ooc::morton_cells - 1);        // above: clamped
   CHECK(q.cell(std::numeric_limits<float>::quiet_NaN(), 2) == 0);
-  // The code's lanes (SSE2 hosts) against `cell` axis by axis at the clamps and special
-  // values, on the unit grid, a coarse one, one with a flat axis and a NaN corner.
+  // The code's lanes (SSE2 hosts) against `cell` axis by axis at the clamps and special values.
   {
     const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
     const float values[] = {0.0f, -0.0f, 1.0f, 0.5f, -5.0f, 7.0f, nan, inf, -inf, 1e-30f, 0.99999994f,
