@@ -365,3 +365,53 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
     CHECK(ranks);
   }
 }
+
+TEST_CASE("stage 3b: the split by split bits equals the reference split on every range") {
+  // Sorted codes with runs of equal codes, codes that differ in the top bit and in bit 0
+  // alone, and clusters: every range of a short array, random ranges of a long one. The
+  // bits are exactly a root's bytes and pad (an ASan build catches a read past them).
+  std::mt19937_64 rng(11);
+  auto codes_of = [&](std::size_t n) {
+    std::vector<std::uint64_t> codes(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::uint64_t kind = rng() % 4;
+      codes[i] = kind == 0 ? rng() % 16 : kind == 1 ? (rng() % 4) << 40 : rng() >> 4;
+    }
+    codes[n / 2] = (std::uint64_t(1) << ooc::morton_code_bits) - 1;
+    std::sort(codes.begin(), codes.end());
+    return codes;
+  };
+  auto bits_of = [](const std::vector<std::uint64_t>& codes) {
+    std::vector<std::uint8_t> bits(codes.size() + ooc::detail::split_bits_pad, 0xFF);
+    for (std::size_t i = 1; i < codes.size(); ++i) bits[i] = ooc::detail::split_bit(codes[i - 1], codes[i]);
+    return bits;
+  };
+  std::uint64_t ranges = 0;
+  {
+    const std::vector<std::uint64_t> codes = codes_of(80);
+    const std::vector<std::uint8_t> bits = bits_of(codes);
+    for (std::uint64_t first = 0; first < codes.size(); ++first)
+      for (std::uint64_t count = 2; first + count <= codes.size(); ++count, ++ranges)
+        REQUIRE(ooc::detail::treelet_split_by_bits(codes.data(), bits.data(), first, count) ==
+                ooc::radix_tree_split(codes.data(), first, count));
+  }
+  {
+    const std::vector<std::uint64_t> codes = codes_of(20000);
+    const std::vector<std::uint8_t> bits = bits_of(codes);
+    for (int k = 0; k < 20000; ++k, ++ranges) {
+      const std::uint64_t first = rng() % (codes.size() - 1);
+      const std::uint64_t most = codes.size() - first;
+      const std::uint64_t count = 2 + rng() % (k % 2 == 0 ? std::min<std::uint64_t>(most - 1, 40) : most - 1);
+      REQUIRE(ooc::detail::treelet_split_by_bits(codes.data(), bits.data(), first, count) ==
+              ooc::radix_tree_split(codes.data(), first, count));
+    }
+  }
+  // Equal codes split at the middle, and the bits of equal neighbours are no split bit.
+  const std::vector<std::uint64_t> same(40, 9);
+  const std::vector<std::uint8_t> same_bits = bits_of(same);
+  CHECK(ooc::detail::treelet_split_by_bits(same.data(), same_bits.data(), 3, 37) == 3 + 18);
+  CHECK(ooc::detail::split_bit(9, 9) == 0xFF);
+  CHECK(ooc::detail::split_bit(0, 1) == 0);
+  CHECK(ooc::detail::split_bit(0, std::uint64_t(1) << 59) == 59);
+  CHECK(ranges > 20000);
+}

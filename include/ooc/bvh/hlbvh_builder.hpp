@@ -152,7 +152,8 @@ template <class Device>
 std::uint64_t stage3_round_bytes(std::uint64_t m, std::uint64_t r, bool sah, bool codes) {
   // 3a's temporaries are gone when 3b allocates: the peak is the larger of the two.
   const std::uint64_t emission =
-      emission_round_bytes<Device>(m, r, codes) + (sah ? treelet_sah_round_bytes<Device>(m, codes) : 0);
+      emission_round_bytes<Device>(m, r, codes) +
+      (sah ? treelet_sah_round_bytes<Device>(m, codes) : split_bits_bytes<Device>(m, r));
   return std::max(geometry_round_bytes<Device>(m, r), geometry_kept_bytes<Device>(m, r) + emission) +
          4 * DeviceArena<Device>::alignment;
 }
@@ -442,9 +443,10 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
             h.triangle_ids[first_r[0] + q] = round_ids[s0 + round_order[q]];
         }
       } else {
+        auto split_bits = scope.template allocate<std::uint8_t>(split_bits_base(m, r), "stage3b.split_bits");
         arena.device().launch("stage3b.emit", r,
                               EmitTreeletsKernel{round_codes_span.data, g.first_slot.data, ranges.data, links.data,
-                                                 levels.data, counts.data, config.leaf_size});
+                                                 levels.data, counts.data, config.leaf_size, split_bits.data});
       }
       node_count.resize(r);
       arena.download(node_count.data(), counts, "stage3b.node_count");
