@@ -37,7 +37,8 @@ inline ooc::CpuSimtDevice make_device_with_cache(std::size_t cache_bytes) {
 }
 
 /// Devices whose results must be bit-identical: 1 and 2 worker threads, in order and
-/// shuffled (two seeds).
+/// shuffled (two seeds), and one whose kernels never write host memory (results through
+/// device buffers and downloads, as on a discrete GPU).
 inline std::vector<ooc::CpuSimtOptions> equivalent_device_options() {
   std::vector<ooc::CpuSimtOptions> all;
   for (int threads : {1, 2}) {
@@ -49,6 +50,10 @@ inline std::vector<ooc::CpuSimtOptions> equivalent_device_options() {
       all.push_back(o);
     }
   }
+  ooc::CpuSimtOptions downloads;
+  downloads.threads = 2;
+  downloads.host_output = false;
+  all.push_back(downloads);
   return all;
 }
 

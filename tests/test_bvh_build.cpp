@@ -182,6 +182,34 @@ TEST_CASE("hlbvh build: bit-identical on every device, thread count and request 
   }
 }
 
+TEST_CASE("hlbvh build: segments the refit writes in place equal downloaded ones, with the same traffic") {
+  // In-core (one round) and at a small arena (many rounds, small ones mapped ahead).
+  const ooc::Scene scene = bunny();
+  ooc::HlbvhBuildConfig config;
+  config.page_elements = 1024;
+  for (const std::uint64_t arena_bytes : {48ull << 20, 3ull << 20}) {
+    CAPTURE(arena_bytes);
+    ooc::CpuSimtOptions in_place = ooc_test::make_device().options(), downloads = in_place;
+    downloads.host_output = false;
+    Device a(in_place), b(downloads);
+    ooc::HlbvhBuildStats sa, sb;
+    const ooc::Hlbvh ha = build(a, scene, arena_bytes, config, &sa);
+    const ooc::Hlbvh hb = build(b, scene, arena_bytes, config, &sb);
+    CHECK(layout_difference(ha, hb) == "");
+    CHECK(sa.stage3_rounds == sb.stage3_rounds);
+    CHECK(sa.traffic().to_device.bytes == sb.traffic().to_device.bytes);
+    CHECK(sa.traffic().to_host.bytes == sb.traffic().to_host.bytes);
+    CHECK(sa.traffic().to_host.transfers == sb.traffic().to_host.transfers);
+    // What each device saw cross is what the arena counted (the in-place writes included).
+    CHECK(a.copy_counts().to_host_bytes == sa.traffic().to_host.bytes);
+    CHECK(b.copy_counts().to_host_bytes == sb.traffic().to_host.bytes);
+    CHECK(a.copy_counts().to_host_transfers == sa.traffic().to_host.transfers);
+    // The segments took no arena room (at the small arena the pools take what is left).
+    CHECK(sa.peak_arena_bytes <= sb.peak_arena_bytes);
+    if (arena_bytes == 48ull << 20) CHECK(sa.peak_arena_bytes < sb.peak_arena_bytes);
+  }
+}
+
 TEST_CASE("hlbvh build: an arena below the minimum names the minimum, and the minimum works") {
   const ooc::Scene scene = bunny();
   Device device = ooc_test::make_device();

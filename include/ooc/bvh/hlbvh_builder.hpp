@@ -466,16 +466,12 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       }
       auto offsets = scope.template allocate<std::uint64_t>(r, "stage3b.segment_offset");
       arena.upload(offsets, 0, segment_offset.data(), r, "stage3b.segment_offset");
-      auto out = scope.template allocate<std::uint32_t>(words, "stage3b.segments");
-      arena.device().launch("stage3b.refit", r,
-                            RefitTreeletsKernel{g.first_slot.data, links.data, levels.data, g.local_indices.data,
-                                                g.local_vertices.data, g.vertex_base.data, offsets.data, out.data});
       const std::uint64_t at = used_words;
       if (at + words > h.segments.size()) throw std::logic_error("ooc: build: the segments outgrew their room");
       if (words < detail::small_round_words && at + words > touched_words) {
         // A small round: map its room and the next rounds' (at the words a triangle so
-        // far, at most `segment_touch_ahead_words` ahead) in parallel, since its download
-        // alone would fault it a page at a time. Never below `at`: written segments.
+        // far, at most `segment_touch_ahead_words` ahead) in parallel, since its refit or
+        // download alone would fault it a page at a time. Never below `at`: written segments.
         const std::uint64_t done = std::uint64_t(first_r.back()) + count_r.back();
         const double ahead = double(at + words) / double(done) * double(n - done);
         const std::uint64_t from = std::max(touched_words, at);
@@ -485,7 +481,16 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
         touch_host_pages(h.segments.data() + from, (until - from) * sizeof(std::uint32_t));
         touched_words = until;
       }
-      arena.download(h.segments.data() + at, out, "stage3b.segments");
+      // The refit writes the segments where they stay, where the device writes host
+      // memory (their room is still planned in the round, so the rounds are the same);
+      // else into the arena, and they come down in one copy.
+      DeviceSpan<std::uint32_t> out = arena.host_output(h.segments.data() + at, words, "stage3b.segments");
+      const bool written_in_place = out.data != nullptr;
+      if (!written_in_place) out = scope.template allocate<std::uint32_t>(words, "stage3b.segments");
+      arena.device().launch("stage3b.refit", r,
+                            RefitTreeletsKernel{g.first_slot.data, links.data, levels.data, g.local_indices.data,
+                                                g.local_vertices.data, g.vertex_base.data, offsets.data, out.data});
+      if (!written_in_place) arena.download(h.segments.data() + at, out, "stage3b.segments");
       used_words = at + words;
       for (std::uint64_t j = 0; j < r; ++j)
         std::memcpy(&root_boxes[r0 + j], h.segments.data() + h.treelets[r0 + j].offset, sizeof(Aabb));

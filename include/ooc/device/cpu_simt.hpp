@@ -43,6 +43,10 @@ struct CpuSimtOptions {
   /// The cache the device reports (`CpuSimtDevice::cache_bytes`); 0 = the CPU's
   /// last-level cache. Tests set it to take either side of a cache-size decision.
   std::size_t cache_bytes = 0;
+  /// Whether kernels may write results straight into host memory (`host_output`): true
+  /// here, where device memory is host memory. Tests turn it off to run the callers'
+  /// other path, a device buffer and its download, as on a discrete GPU.
+  bool host_output = true;
 };
 
 /// Bytes and copies a device made across the host/device boundary, as the device itself
@@ -414,6 +418,22 @@ class CpuSimtDevice {
     copy(host_dst, device_src, bytes);
     copies_.to_host_bytes += bytes;
     copies_.to_host_transfers += 1;
+  }
+  /// Host memory [host, host + bytes) as the pointer a kernel writes it through, for a
+  /// result the host keeps: the kernel's stores take the place of a device buffer and its
+  /// download, and count as one device-to-host copy of `bytes`. Here device memory is host
+  /// memory, so it is `host` itself (4M triangles in-core: the 300 MB of treelet segments
+  /// were 25-40 ms of copying). Null when `CpuSimtOptions::host_output` is off; a CUDA
+  /// back end returns the mapped pointer of pinned memory (`cudaHostGetDevicePointer`), or
+  /// null where it keeps the download. The caller must not read the memory on the host
+  /// before the kernel has run.
+  void* host_output(void* host, std::size_t bytes) {
+    if (!options_.host_output) return nullptr;
+    if (bytes > 0) {
+      copies_.to_host_bytes += bytes;
+      copies_.to_host_transfers += 1;
+    }
+    return host;
   }
   /// Every host/device copy this device made, counted by the device itself.
   const DeviceCopyCounts& copy_counts() const { return copies_; }

@@ -245,6 +245,18 @@ class DeviceArena {
     download(host_dst, src, 0, src.size, label);
   }
 
+  /// `count` elements of host memory at `host_dst` as a span the device's kernels write
+  /// directly (`Device::host_output`), counted as one download of them under `label`, or
+  /// an empty span (null data) when the device keeps results in its memory: then the
+  /// caller allocates a buffer and downloads it. Takes no arena bytes.
+  template <class T>
+  DeviceSpan<T> host_output(T* host_dst, std::uint64_t count, const char* label) {
+    void* mapped = device_.host_output(host_dst, std::size_t(count * sizeof(T)));
+    if (mapped == nullptr) return {nullptr, 0};
+    if (count > 0) traffic_.record(Direction::device_to_host, label, count * sizeof(T));
+    return {static_cast<T*>(mapped), count};
+  }
+
   /// The device for device primitives, with their own small copies counted under `label`.
   CountedDevice<Device> counted_device(const char* label) { return {device_, traffic_, label}; }
 
