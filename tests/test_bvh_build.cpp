@@ -331,7 +331,8 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
   Device device = ooc_test::make_device();
   ooc::DeviceArena<Device> arena(device, 16ull << 20);
   // Roots whose id ranges (largest less least) lie either side of the table's limit, three
-  // words a corner: 3 * 3t - 1 takes the table, 3 * 3t the sort; one of identical ids; one of
+  // words a corner for 1.25 words a range id: 7200 - 1 takes the table, 7200 the sort (1000
+  // triangles); one of identical ids; one of
   // ids spread over the 32-bit range; one of a single narrow run.
   std::mt19937 rng(7);
   std::vector<std::vector<ooc::TriangleIndices>> roots;
@@ -344,16 +345,21 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
     roots.push_back(r);
   };
   using Dedup = ooc::detail::DedupRootVerticesKernel;
-  CHECK(Dedup::numbers_by_table(9 * 1000 - 1, 3 * 1000));  // the first root takes the table,
-  CHECK(!Dedup::numbers_by_table(9 * 1000, 3 * 1000));     // the second the sort
+  // 9000 scratch words hold a table of 7200 numbers and 450 groups of 16 marks.
+  CHECK(Dedup::table_words(7200) == 9000);
+  CHECK(Dedup::numbers_by_table(7200 - 1, 3 * 1000));  // the first root takes the table,
+  CHECK(!Dedup::numbers_by_table(7200, 3 * 1000));     // the second the sort
   CHECK(Dedup::numbers_by_table(0, 3 * 7));
   CHECK(!Dedup::numbers_by_table(0xFFFFFFFFu, 3 * 300));
   CHECK(!Dedup::numbers_by_table(0xFFFFFFFFu, 0xFFFFFFFFu));  // range + 1 would wrap
-  root_of(1000, 5000, 9 * 1000 - 1);
-  root_of(1000, 5000, 9 * 1000);
+  CHECK(!Dedup::numbers_by_table(0xFFFFFFF0u, 0xFFFFFFFFu));  // the marks' groups would
+  root_of(1000, 5000, 7200 - 1);
+  root_of(1000, 5000, 7200);
   root_of(7, 42, 0);
   root_of(300, 0, 0xFFFFFFFFu);
   root_of(2000, 123456, 700);
+  root_of(40, 100, 15);  // marks of one whole group
+  root_of(40, 100, 16);  // and of two, the second with one mark
   std::vector<std::uint32_t> first_slot{0};
   std::vector<ooc::TriangleIndices> vi;
   for (const auto& r : roots) {
@@ -391,6 +397,12 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
       ranks = ranks && local_host[base + i] ==
                            std::size_t(std::lower_bound(sorted.begin(), sorted.end(), ids[i]) - sorted.begin());
     CHECK(ranks);
+  }
+  // The mark masks other back ends compute a mark at a time are the same.
+  for (int k = 0; k < 2000; ++k) {
+    std::uint8_t marks[16];
+    for (std::uint8_t& b : marks) b = std::uint8_t(rng() % 2);
+    REQUIRE(ooc::detail::mark_mask(marks) == ooc::detail::mark_mask_scalar(marks));
   }
 }
 
@@ -442,4 +454,12 @@ TEST_CASE("stage 3b: the split by split bits equals the reference split on every
   CHECK(ooc::detail::split_bit(0, 1) == 0);
   CHECK(ooc::detail::split_bit(0, std::uint64_t(1) << 59) == 59);
   CHECK(ranges > 20000);
+  // The byte loop other back ends run finds the same byte.
+  for (int k = 0; k < 2000; ++k) {
+    std::uint8_t window[16];
+    for (std::uint8_t& b : window) b = std::uint8_t(rng() % 4 == 0 ? 0xFF : rng() % 8);
+    const std::uint32_t bit = std::uint32_t(rng() % 8);
+    window[rng() % 16] = std::uint8_t(bit);
+    REQUIRE(ooc::detail::first_split_bit(window, 0, bit) == ooc::detail::first_split_bit_scalar(window, 0, bit));
+  }
 }

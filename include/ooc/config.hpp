@@ -101,6 +101,15 @@ OOC_HD inline std::uint32_t count_trailing_zeros32(std::uint32_t x) {
 #endif
 }
 
+/// Set bits of a 32-bit word.
+OOC_HD inline std::uint32_t count_set_bits32(std::uint32_t x) {
+#if defined(__CUDA_ARCH__)
+  return std::uint32_t(__popc(x));
+#else
+  return std::uint32_t(__builtin_popcount(x));
+#endif
+}
+
 /// The library version as a single number, major * 10000 + minor * 100 + patch.
 inline constexpr int version = OOC_VERSION_MAJOR * 10000 + OOC_VERSION_MINOR * 100 + OOC_VERSION_PATCH;
 

@@ -71,6 +71,22 @@ OOC_HD inline std::uint8_t split_bit(std::uint64_t before, std::uint64_t code) {
   return x == 0 ? std::uint8_t(0xFF) : std::uint8_t(63 - count_leading_zeros64(x));
 }
 
+/// `first_split_bit` a byte at a time, for back ends without `OOC_BOX_LANES` (and its test).
+OOC_HD inline std::uint64_t first_split_bit_scalar(const std::uint8_t* bits, std::uint64_t lo, std::uint32_t bit) {
+  while (bits[lo] != bit) ++lo;
+  return lo;
+}
+/// The first of `bits[lo, lo + 16)` equal to `bit` (one is).
+OOC_HD inline std::uint64_t first_split_bit(const std::uint8_t* bits, std::uint64_t lo, std::uint32_t bit) {
+#if OOC_BOX_LANES
+  const __m128i match =
+      _mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(bits + lo)), _mm_set1_epi8(char(bit)));
+  return lo + count_trailing_zeros32(std::uint32_t(_mm_movemask_epi8(match)));
+#else
+  return first_split_bit_scalar(bits, lo, bit);
+#endif
+}
+
 /// `treelet_split` with the root's split bits (`split_bit`): the binary search over the
 /// codes only while more than 16 candidates remain, then the one code of the last 16
 /// whose split bit is the node's. The same result: 4M triangles, stage 3b's emission
@@ -90,14 +106,7 @@ OOC_HD inline std::uint64_t treelet_split_by_bits(const std::uint64_t* codes, co
   }
   // The candidates [lo, lo + n), n <= 16; the 16 bytes from lo are the root's or its pad,
   // and the first match is the split (a later one lies past the node).
-#if OOC_BOX_LANES
-  const __m128i match = _mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(bits + lo)),
-                                       _mm_set1_epi8(char(bit)));
-  return lo + count_trailing_zeros32(std::uint32_t(_mm_movemask_epi8(match)));
-#else
-  while (bits[lo] != bit) ++lo;
-  return lo;
-#endif
+  return first_split_bit(bits, lo, bit);
 }
 
 }  // namespace detail
