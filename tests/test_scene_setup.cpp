@@ -199,6 +199,19 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
     Setup reference = run_setup(reference_device, scene, everything, 0, grid);
     CHECK(reference.result.buckets == 1);
     check_against_serial(scene, reference);
+    {
+      // Outputs through device buffers and downloads: the same bits and the same traffic.
+      ooc::CpuSimtOptions downloads = reference_device.options();
+      downloads.host_output = false;
+      ooc::CpuSimtDevice device(downloads);
+      const Setup s = run_setup(device, scene, everything, 0, grid);
+      CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
+      CHECK(s.traffic.to_host.bytes == reference.traffic.to_host.bytes);
+      CHECK(s.traffic.to_host.transfers == reference.traffic.to_host.transfers);
+      CHECK(s.traffic.to_device.bytes == reference.traffic.to_device.bytes);
+      CHECK(device.copy_counts().to_host_bytes == s.traffic.to_host.bytes);
+      CHECK(reference_device.copy_counts().to_host_bytes == reference.traffic.to_host.bytes);
+    }
     for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
       ooc::CpuSimtDevice device(options);
       for (std::uint64_t bucket : {std::uint64_t(1), std::uint64_t(255), std::uint64_t(0)}) {

@@ -419,6 +419,8 @@ class CpuSimtDevice {
     copies_.to_host_bytes += bytes;
     copies_.to_host_transfers += 1;
   }
+  /// Whether `host_output` gives kernels host memory to write (else the caller downloads).
+  bool writes_host_output() const { return options_.host_output; }
   /// Host memory [host, host + bytes) as the pointer a kernel writes it through, for a
   /// result the host keeps: the kernel's stores take the place of a device buffer and its
   /// download, and count as one device-to-host copy of `bytes`. Here device memory is host
@@ -428,7 +430,7 @@ class CpuSimtDevice {
   /// null where it keeps the download. The caller must not read the memory on the host
   /// before the kernel has run.
   void* host_output(void* host, std::size_t bytes) {
-    if (!options_.host_output) return nullptr;
+    if (!writes_host_output()) return nullptr;
     if (bytes > 0) {
       copies_.to_host_bytes += bytes;
       copies_.to_host_transfers += 1;
