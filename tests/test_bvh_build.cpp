@@ -352,7 +352,7 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
   CHECK(Dedup::numbers_by_table(0, 3 * 7));
   CHECK(!Dedup::numbers_by_table(0xFFFFFFFFu, 3 * 300));
   CHECK(!Dedup::numbers_by_table(0xFFFFFFFFu, 0xFFFFFFFFu));  // range + 1 would wrap
-  CHECK(!Dedup::numbers_by_table(0xFFFFFFF0u, 0xFFFFFFFFu));  // the marks' groups would
+  CHECK(!Dedup::numbers_by_table(0xFFFFFFF0u, 0xFFFFFFFFu));  // so would the marks' groups
   root_of(1000, 5000, 7200 - 1);
   root_of(1000, 5000, 7200);
   root_of(7, 42, 0);

@@ -291,11 +291,17 @@ TEST_CASE("setup: extreme scenes give codes in range, and an arena too small is 
     Setup one = run_setup(device, scene, 1 << 20, 1, grid);
     CHECK(same_bits(one.codes.data(), s.codes.data(), s.codes.size() * 8));
   }
-  // One triangle does not fit in 256 bytes: the arena says so.
-  ooc::DeviceArena<ooc::CpuSimtDevice> small(device, 256);
+  // One triangle does not fit in 256 bytes: the arena says so, whether the kernels write
+  // the outputs in place or through buffers.
+  ooc::CpuSimtOptions downloads = device.options();
+  downloads.host_output = false;
+  ooc::CpuSimtDevice download_device(downloads);
   std::vector<std::uint64_t> codes(scene.triangle_count());
-  CHECK_THROWS_AS(ooc::compute_scene_setup(small, scene, ooc::SetupOutputs{nullptr, nullptr, codes.data()}),
-                  ooc::ArenaOverflow);
+  for (ooc::CpuSimtDevice* d : {&device, &download_device}) {
+    ooc::DeviceArena<ooc::CpuSimtDevice> small(*d, 256);
+    CHECK_THROWS_AS(ooc::compute_scene_setup(small, scene, ooc::SetupOutputs{nullptr, nullptr, codes.data()}),
+                    ooc::ArenaOverflow);
+  }
 }
 
 // ---- How the geometry goes up: resident, streamed (indices + vertex range, or corners), corners.

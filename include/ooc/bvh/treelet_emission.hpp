@@ -90,7 +90,7 @@ OOC_HD inline std::uint64_t first_split_bit(const std::uint8_t* bits, std::uint6
 /// `treelet_split` with the root's split bits (`split_bit`): the binary search over the
 /// codes only while more than 16 candidates remain, then the one code of the last 16
 /// whose split bit is the node's. The same result: 4M triangles, stage 3b's emission
-/// 57 -> 45 ms. (The probes of a node's last four halvings had been a third of the
+/// 57-62 -> 45-47 ms. (The probes of a node's last four halvings had been a fifth of the
 /// emission: dependent loads, and their loop's trip count varies from node to node.)
 OOC_HD inline std::uint64_t treelet_split_by_bits(const std::uint64_t* codes, const std::uint8_t* bits,
                                                   std::uint64_t first, std::uint64_t count) {

@@ -419,18 +419,17 @@ class CpuSimtDevice {
     copies_.to_host_bytes += bytes;
     copies_.to_host_transfers += 1;
   }
-  /// Whether `host_output` gives kernels host memory to write (else the caller downloads).
-  bool writes_host_output() const { return options_.host_output; }
   /// Host memory [host, host + bytes) as the pointer a kernel writes it through, for a
   /// result the host keeps: the kernel's stores take the place of a device buffer and its
   /// download, and count as one device-to-host copy of `bytes`. Here device memory is host
   /// memory, so it is `host` itself (4M triangles in-core: the 300 MB of treelet segments
-  /// were 25-40 ms of copying). Null when `CpuSimtOptions::host_output` is off; a CUDA
-  /// back end returns the mapped pointer of pinned memory (`cudaHostGetDevicePointer`), or
-  /// null where it keeps the download. The caller must not read the memory on the host
-  /// before the kernel has run.
+  /// were 25-40 ms of copying). Null when `CpuSimtOptions::host_output` is off. A CUDA
+  /// back end on a discrete GPU returns null and keeps the download: stage 3b's refit
+  /// reads back the child boxes it wrote, which through mapped pinned memory would cross
+  /// the bus again; one on a coherent system may return the pointer, and must then finish
+  /// the launch before the host reads the memory (here launches are synchronous).
   void* host_output(void* host, std::size_t bytes) {
-    if (!writes_host_output()) return nullptr;
+    if (!options_.host_output) return nullptr;
     if (bytes > 0) {
       copies_.to_host_bytes += bytes;
       copies_.to_host_transfers += 1;

@@ -251,15 +251,11 @@ class DeviceArena {
   /// caller allocates a buffer and downloads it. Takes no arena bytes.
   template <class T>
   DeviceSpan<T> host_output(T* host_dst, std::uint64_t count, const char* label) {
-    if (!device_.writes_host_output()) return {nullptr, 0};
     void* mapped = device_.host_output(host_dst, std::size_t(count * sizeof(T)));
     if (mapped == nullptr) return {nullptr, 0};
     if (count > 0) traffic_.record(Direction::device_to_host, label, count * sizeof(T));
     return {static_cast<T*>(mapped), count};
   }
-
-  /// Whether `host_output` gives spans (`Device::writes_host_output`).
-  bool writes_host_output() const { return device_.writes_host_output(); }
 
   /// The device for device primitives, with their own small copies counted under `label`.
   CountedDevice<Device> counted_device(const char* label) { return {device_, traffic_, label}; }

@@ -577,18 +577,6 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
         }));
   }
   bucket = std::min(bucket, n);
-  if (!resident) {
-    // Said here, not by an allocation: where the outputs go straight to the host
-    // (`host_output`), they take no arena bytes, and the plan must still be the same.
-    const std::uint64_t need = setup_bucket_bytes<Device>(bucket, want_boxes, want_centroids);
-    if (need > arena.largest_free_block())
-      throw ArenaOverflow("ooc: device arena cannot hold a setup bucket of " + std::to_string(bucket) +
-                              " triangles: needs " + std::to_string(need) + " bytes in one free block (one triangle: " +
-                              std::to_string(setup_bucket_bytes<Device>(1, want_boxes, want_centroids)) +
-                              "), the largest is " + std::to_string(arena.largest_free_block()) + " (capacity " +
-                              std::to_string(arena.capacity()) + ")",
-                          need, arena.free_bytes(), arena.capacity());
-  }
   const std::uint64_t bucket_count = (n + bucket - 1) / bucket;
   result.bucket_triangles = bucket;
   result.buckets = bucket_count;
@@ -646,24 +634,23 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
     return SetupGeometry{corners.data, nullptr, nullptr, 0, view.index_bytes};
   };
 
-  // The outputs of pass 2 (allocated now: they are alive in pass 2 beside everything else),
-  // unless the kernels write them where they stay (`DeviceArena::host_output`; the plan
-  // above is the same either way, and so is the traffic).
-  const bool in_place = arena.writes_host_output();
+  // The outputs of pass 2 (allocated now: they are alive in pass 2 beside everything else).
+  // Where the device's kernels write host memory (`DeviceArena::host_output`) they write
+  // the caller's arrays instead, the same bytes counted; the buffers are allocated all the
+  // same, so that the least arena, and the error below it, are the same on every device.
   DeviceSpan<Aabb> boxes{};
   DeviceSpan<Vec3f> centroids{};
-  DeviceSpan<std::uint64_t> codes{};
-  if (!in_place) {
-    if (want_boxes) boxes = scope.template allocate<Aabb>(bucket, "setup.boxes");
-    if (want_centroids) centroids = scope.template allocate<Vec3f>(bucket, "setup.centroids");
-    codes = scope.template allocate<std::uint64_t>(bucket, "setup.codes");
-  }
-  // A bucket's output: the host array itself, or the buffer; and its download after.
+  if (want_boxes) boxes = scope.template allocate<Aabb>(bucket, "setup.boxes");
+  if (want_centroids) centroids = scope.template allocate<Vec3f>(bucket, "setup.centroids");
+  DeviceSpan<std::uint64_t> codes = scope.template allocate<std::uint64_t>(bucket, "setup.codes");
+  // A bucket's output: the host array itself where the kernel can write it, else the buffer,
+  // which then comes down.
   auto output = [&](auto* host, auto buffer, std::uint64_t count, const char* label) {
-    return in_place ? arena.host_output(host, count, label).data : buffer.data;
+    auto* in_place = arena.host_output(host, count, label).data;
+    return in_place != nullptr ? in_place : buffer.data;
   };
-  auto download = [&](auto* host, auto buffer, std::uint64_t count, const char* label) {
-    if (!in_place) arena.download(host, buffer, 0, count, label);
+  auto download = [&](auto* host, auto buffer, const void* written, std::uint64_t count, const char* label) {
+    if (written == buffer.data) arena.download(host, buffer, 0, count, label);
   };
   // Resident, codes alone, and room left for every centroid: pass 1 keeps the centroids on
   // the device and pass 2 quantizes them, instead of reading every triangle's corners
@@ -719,29 +706,33 @@ SetupResult compute_scene_setup(DeviceArena<Device>& arena, const Scene& scene, 
     const std::uint64_t b = resident || !bounds_pass ? step : (step == 0 ? bucket_count - 1 : step - 1);
     const std::uint64_t first = b * bucket, count = std::min(bucket, n - first);
     if (centroid_cache.data != nullptr) {
+      std::uint64_t* const out_codes = output(outputs.codes + first, codes, count, "setup.codes");
       device.launch("setup.codes", blocks_for(count, CentroidCodesKernel::block_threads),
-                    CentroidCodesKernel{centroid_cache.data + first, count, quantizer,
-                                        output(outputs.codes + first, codes, count, "setup.codes")});
-      download(outputs.codes + first, codes, count, "setup.codes");
+                    CentroidCodesKernel{centroid_cache.data + first, count, quantizer, out_codes});
+      download(outputs.codes + first, codes, out_codes, count, "setup.codes");
       continue;
     }
     const SetupGeometry g = resident                     ? geometry.from(first)
                             : step == 0 && bounds_pass ? geometry
                                                        : load_bucket(b, !bounds_pass);
+    Aabb* const out_boxes = want_boxes ? output(outputs.boxes + first, boxes, count, "setup.boxes") : nullptr;
+    Vec3f* const out_centroids =
+        want_centroids ? output(outputs.centroids + first, centroids, count, "setup.centroids") : nullptr;
+    std::uint64_t* const out_codes = output(outputs.codes + first, codes, count, "setup.codes");
     launch_setup_kernel<TriangleSetupKernel>(
         device, "setup.triangles", blocks_for(count, TriangleSetupKernel<SetupForm::corners>::block_threads), g,
         [&](auto k) {
           k.geometry = g;
           k.n = count;
           k.quantizer = quantizer;
-          k.boxes = want_boxes ? output(outputs.boxes + first, boxes, count, "setup.boxes") : nullptr;
-          k.centroids = want_centroids ? output(outputs.centroids + first, centroids, count, "setup.centroids") : nullptr;
-          k.codes = output(outputs.codes + first, codes, count, "setup.codes");
+          k.boxes = out_boxes;
+          k.centroids = out_centroids;
+          k.codes = out_codes;
           return k;
         });
-    if (want_boxes) download(outputs.boxes + first, boxes, count, "setup.boxes");
-    if (want_centroids) download(outputs.centroids + first, centroids, count, "setup.centroids");
-    download(outputs.codes + first, codes, count, "setup.codes");
+    if (want_boxes) download(outputs.boxes + first, boxes, out_boxes, count, "setup.boxes");
+    if (want_centroids) download(outputs.centroids + first, centroids, out_centroids, count, "setup.centroids");
+    download(outputs.codes + first, codes, out_codes, count, "setup.codes");
   }
   return result;
 }
