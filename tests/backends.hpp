@@ -52,7 +52,7 @@ inline std::vector<ooc::CpuSimtOptions> equivalent_device_options() {
   }
   ooc::CpuSimtOptions downloads;
   downloads.threads = 2;
-  downloads.host_output = false;
+  downloads.host_access = false;
   all.push_back(downloads);
   return all;
 }

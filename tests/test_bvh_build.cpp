@@ -182,7 +182,10 @@ TEST_CASE("hlbvh build: bit-identical on every device, thread count and request 
   }
 }
 
-TEST_CASE("hlbvh build: segments the refit writes in place equal downloaded ones, with the same traffic") {
+TEST_CASE("hlbvh build: kernels that read and write host memory give the layout, rounds and traffic of device buffers") {
+  // host_access on: the refit writes the segments in place, the sort sorts the codes
+  // where they lie, stages 1 and 3b and the setup read inputs where they lie; off: every
+  // one goes through an arena buffer with its upload or download, as on a discrete GPU.
   // In-core (one round) and at a small arena (many rounds, small ones mapped ahead).
   const ooc::Scene scene = bunny();
   ooc::HlbvhBuildConfig config;
@@ -190,7 +193,7 @@ TEST_CASE("hlbvh build: segments the refit writes in place equal downloaded ones
   for (const std::uint64_t arena_bytes : {48ull << 20, 3ull << 20}) {
     CAPTURE(arena_bytes);
     ooc::CpuSimtOptions in_place = ooc_test::make_device().options(), downloads = in_place;
-    downloads.host_output = false;
+    downloads.host_access = false;
     Device a(in_place), b(downloads);
     ooc::HlbvhBuildStats sa, sb;
     const ooc::Hlbvh ha = build(a, scene, arena_bytes, config, &sa);
@@ -198,12 +201,18 @@ TEST_CASE("hlbvh build: segments the refit writes in place equal downloaded ones
     CHECK(layout_difference(ha, hb) == "");
     CHECK(sa.stage3_rounds == sb.stage3_rounds);
     CHECK(sa.traffic().to_device.bytes == sb.traffic().to_device.bytes);
+    CHECK(sa.traffic().to_device.transfers == sb.traffic().to_device.transfers);
     CHECK(sa.traffic().to_host.bytes == sb.traffic().to_host.bytes);
     CHECK(sa.traffic().to_host.transfers == sb.traffic().to_host.transfers);
-    // What each device saw cross is what the arena counted (the in-place writes included).
-    CHECK(a.copy_counts().to_host_bytes == sa.traffic().to_host.bytes);
-    CHECK(b.copy_counts().to_host_bytes == sb.traffic().to_host.bytes);
-    CHECK(a.copy_counts().to_host_transfers == sa.traffic().to_host.transfers);
+    // What each device saw cross is what the arena counted (the mapped reads and writes
+    // included).
+    for (const auto& [device, stats] : {std::pair<const Device*, const ooc::HlbvhBuildStats*>{&a, &sa}, {&b, &sb}}) {
+      const ooc::TrafficCounts counted = stats->traffic();
+      CHECK(device->copy_counts().to_device_bytes == counted.to_device.bytes);
+      CHECK(device->copy_counts().to_device_transfers == counted.to_device.transfers);
+      CHECK(device->copy_counts().to_host_bytes == counted.to_host.bytes);
+      CHECK(device->copy_counts().to_host_transfers == counted.to_host.transfers);
+    }
     // The segments took no arena room (at the small arena the pools take what is left).
     CHECK(sa.peak_arena_bytes <= sb.peak_arena_bytes);
     if (arena_bytes == 48ull << 20) CHECK(sa.peak_arena_bytes < sb.peak_arena_bytes);

@@ -269,6 +269,41 @@ TEST_CASE("arena: a batch of uploads copies every region and counts each as a tr
   }
 }
 
+TEST_CASE("arena: host memory the kernels read or write in place counts as the copy it replaces") {
+  for (const bool host_access : {true, false}) {
+    CAPTURE(host_access);
+    ooc::CpuSimtOptions options = ooc_test::make_device().options();
+    options.host_access = host_access;
+    ooc::CpuSimtDevice device(options);
+    ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 1 << 20);
+    std::vector<std::uint32_t> host(1000);
+    for (std::size_t i = 0; i < host.size(); ++i) host[i] = std::uint32_t(i * 2654435761u);
+    auto buffer = arena.allocate<std::uint32_t>(host.size() + 10, "buffer");
+    // Mapped, the kernels read the host array itself; else the buffer from the offset,
+    // holding the array.
+    const std::uint32_t* read = arena.upload_or_map(buffer, 10, host.data(), host.size(), "in");
+    CHECK(read == (host_access ? host.data() : buffer.data + 10));
+    CHECK(std::equal(host.begin(), host.end(), read));
+    const ooc::DeviceSpan<std::uint32_t> both = arena.host_in_place(host.data(), host.size(), "both");
+    const ooc::DeviceSpan<std::uint32_t> out = arena.host_output(host.data(), 7, "out");
+    CHECK(both.data == (host_access ? host.data() : nullptr));
+    CHECK(out.data == (host_access ? host.data() : nullptr));
+    // Counted by the arena as by the device, only where mapped (else the caller copies).
+    const std::uint64_t mapped = host_access ? 1 : 0;
+    CHECK(arena.traffic().label("in").to_device.bytes == 4000);
+    CHECK(arena.traffic().label("both").to_device.bytes == 4000 * mapped);
+    CHECK(arena.traffic().label("both").to_host.bytes == 4000 * mapped);
+    CHECK(arena.traffic().label("out").to_host.bytes == 28 * mapped);
+    const ooc::TrafficCounts total = arena.traffic().total();
+    CHECK(device.copy_counts().to_device_bytes == total.to_device.bytes);
+    CHECK(device.copy_counts().to_device_transfers == total.to_device.transfers);
+    CHECK(device.copy_counts().to_host_bytes == total.to_host.bytes);
+    CHECK(device.copy_counts().to_host_transfers == total.to_host.transfers);
+    CHECK(total.to_device.transfers == 1 + mapped);
+    arena.free(buffer);
+  }
+}
+
 TEST_CASE("page table: host and device copies sync through the arena, counted") {
   auto device = ooc_test::make_device(1);
   ooc::DeviceArena<ooc::CpuSimtDevice> arena(device, 1 << 16);

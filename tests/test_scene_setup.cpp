@@ -202,7 +202,7 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
     {
       // Outputs through device buffers and downloads: the same bits and the same traffic.
       ooc::CpuSimtOptions downloads = reference_device.options();
-      downloads.host_output = false;
+      downloads.host_access = false;
       ooc::CpuSimtDevice device(downloads);
       const Setup s = run_setup(device, scene, everything, 0, grid);
       CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
@@ -294,7 +294,7 @@ TEST_CASE("setup: extreme scenes give codes in range, and an arena too small is 
   // One triangle does not fit in 256 bytes: the arena says so, whether the kernels write
   // the outputs in place or through buffers.
   ooc::CpuSimtOptions downloads = device.options();
-  downloads.host_output = false;
+  downloads.host_access = false;
   ooc::CpuSimtDevice download_device(downloads);
   std::vector<std::uint64_t> codes(scene.triangle_count());
   for (ooc::CpuSimtDevice* d : {&device, &download_device}) {

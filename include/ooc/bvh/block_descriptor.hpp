@@ -283,13 +283,14 @@ BlockDescriptor fill_block_descriptor(DeviceArena<Device>& arena, ArenaScope<Dev
         if (codes[i] < codes[i - 1])
           throw std::invalid_argument("ooc: block descriptor: codes are not sorted at index " + std::to_string(i));
       }
-      arena.upload(dev_codes, 0, codes + b0 - 1, pairs + 1, "stage1.bucket_codes");
+      const std::uint64_t* bucket_codes =
+          arena.upload_or_map(dev_codes, 0, codes + b0 - 1, pairs + 1, "stage1.bucket_codes");
       ++d.buckets;
       // Step 1: the bucket's splits above level n, in index order, to the staging list.
       TempCarver carver(temp.data);
       std::uint64_t* total = carver.template take<std::uint64_t>(1);
-      detail::tile_scan(device, pairs, detail::LoadDescriptorSplit{dev_codes.data, config.root_bits},
-                        detail::StoreDescriptorSplit{dev_codes.data, staging.data, b0}, Plus{}, std::uint64_t(0),
+      detail::tile_scan(device, pairs, detail::LoadDescriptorSplit{bucket_codes, config.root_bits},
+                        detail::StoreDescriptorSplit{bucket_codes, staging.data, b0}, Plus{}, std::uint64_t(0),
                         carver.rest(), total,
                         detail::ScanLabels{"stage1.splits.reduce", "stage1.splits.scatter", "stage1.splits.single"});
       std::uint64_t kept = 0;

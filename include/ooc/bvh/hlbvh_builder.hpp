@@ -412,10 +412,15 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       auto links = scope.template allocate<NodeLink>(2 * m, "stage3b.links");
       auto levels = scope.template allocate<std::uint32_t>(r * treelet_level_words, "stage3b.levels");
       auto counts = scope.template allocate<std::uint32_t>(r, "stage3b.node_count");
+      // The SAH kernel partitions the codes in place; the radix emission only reads them.
       DeviceSpan<std::uint64_t> round_codes_span{};
+      const std::uint64_t* emit_codes = nullptr;
       if (round_codes) {
         round_codes_span = scope.template allocate<std::uint64_t>(m, "stage3b.codes");
-        arena.upload(round_codes_span, 0, codes.data() + first_r[0], m, "stage3b.codes");
+        if (sah)
+          arena.upload(round_codes_span, 0, codes.data() + first_r[0], m, "stage3b.codes");
+        else
+          emit_codes = arena.upload_or_map(round_codes_span, 0, codes.data() + first_r[0], m, "stage3b.codes");
       }
       if (sah) {
         auto boxes = scope.template allocate<Aabb>(m, "stage3b.sah_boxes");
@@ -445,7 +450,7 @@ Hlbvh build_hlbvh(DeviceArena<Device>& arena, const Scene& scene, const HlbvhBui
       } else {
         auto split_bits = scope.template allocate<std::uint8_t>(split_bits_base(m, r), "stage3b.split_bits");
         arena.device().launch("stage3b.emit", r,
-                              EmitTreeletsKernel{round_codes_span.data, g.first_slot.data, ranges.data, links.data,
+                              EmitTreeletsKernel{emit_codes, g.first_slot.data, ranges.data, links.data,
                                                  levels.data, counts.data, config.leaf_size, split_bits.data});
       }
       node_count.resize(r);

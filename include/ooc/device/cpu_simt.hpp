@@ -43,10 +43,11 @@ struct CpuSimtOptions {
   /// The cache the device reports (`CpuSimtDevice::cache_bytes`); 0 = the CPU's
   /// last-level cache. Tests set it to take either side of a cache-size decision.
   std::size_t cache_bytes = 0;
-  /// Whether kernels may write results straight into host memory (`host_output`): true
-  /// here, where device memory is host memory. Tests turn it off to run the callers'
-  /// other path, a device buffer and its download, as on a discrete GPU.
-  bool host_output = true;
+  /// Whether kernels may read inputs from host memory and write results into it
+  /// (`host_input`, `host_output`): true here, where device memory is host memory. Tests
+  /// turn it off to run the callers' other path, device buffers with their uploads and
+  /// downloads, as on a discrete GPU.
+  bool host_access = true;
 };
 
 /// Bytes and copies a device made across the host/device boundary, as the device itself
@@ -423,16 +424,33 @@ class CpuSimtDevice {
   /// result the host keeps: the kernel's stores take the place of a device buffer and its
   /// download, and count as one device-to-host copy of `bytes`. Here device memory is host
   /// memory, so it is `host` itself (4M triangles in-core: the 300 MB of treelet segments
-  /// were 25-40 ms of copying). Null when `CpuSimtOptions::host_output` is off. A CUDA
+  /// were 25-40 ms of copying). Null when `CpuSimtOptions::host_access` is off. A CUDA
   /// back end on a discrete GPU returns null and keeps the download: stage 3b's refit
   /// reads back the child boxes it wrote, which through mapped pinned memory would cross
   /// the bus again; one on a coherent system may return the pointer, and must then finish
   /// the launch before the host reads the memory (here launches are synchronous).
   void* host_output(void* host, std::size_t bytes) {
-    if (!options_.host_output) return nullptr;
+    if (!options_.host_access) return nullptr;
     if (bytes > 0) {
       copies_.to_host_bytes += bytes;
       copies_.to_host_transfers += 1;
+    }
+    return host;
+  }
+  /// Host memory [host, host + bytes) as the pointer a kernel reads it through, for an
+  /// input the kernels only read: the kernels' loads take the place of a device buffer and
+  /// its upload, which count as one host-to-device copy of `bytes`. Here it is `host`
+  /// itself (4M triangles in-core: stages 1 and 3b read the codes, the setup the indices,
+  /// where they lie, 110 MB not copied; with `host_output` the sort sorts its bucket where
+  /// it lies, 77 MB more). Null when `CpuSimtOptions::host_access` is off. A CUDA back
+  /// end on a discrete GPU returns null and keeps the upload (a kernel reading mapped
+  /// pinned memory crosses the bus on every load, and most inputs are read more than
+  /// once); one on a coherent system may return the pointer.
+  const void* host_input(const void* host, std::size_t bytes) {
+    if (!options_.host_access) return nullptr;
+    if (bytes > 0) {
+      copies_.to_device_bytes += bytes;
+      copies_.to_device_transfers += 1;
     }
     return host;
   }

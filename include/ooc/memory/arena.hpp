@@ -257,6 +257,47 @@ class DeviceArena {
     return {static_cast<T*>(mapped), count};
   }
 
+  /// `count` elements of host memory at `host_src` as a span the device's kernels read
+  /// directly (`Device::host_input`), counted as one upload of them under `label`, or an
+  /// empty span (null data) when the device reads its own memory only: then the caller
+  /// uploads them into a buffer. Takes no arena bytes; the kernels must not write it.
+  template <class T>
+  DeviceSpan<const T> host_input(const T* host_src, std::uint64_t count, const char* label) {
+    const void* mapped = device_.host_input(host_src, std::size_t(count * sizeof(T)));
+    if (mapped == nullptr) return {nullptr, 0};
+    if (count > 0) traffic_.record(Direction::host_to_device, label, count * sizeof(T));
+    return {static_cast<const T*>(mapped), count};
+  }
+
+  /// `count` elements of host memory at `host` as a span the device's kernels read and
+  /// write directly (an input they update where it lies: `Device::host_input` and
+  /// `host_output` of the same memory), counted as one upload and one download of them
+  /// under `label`, or an empty span when the device does not map host memory.
+  template <class T>
+  DeviceSpan<T> host_in_place(T* host, std::uint64_t count, const char* label) {
+    const std::size_t bytes = std::size_t(count * sizeof(T));
+    if (device_.host_input(host, bytes) == nullptr) return {nullptr, 0};
+    void* mapped = device_.host_output(host, bytes);
+    OOC_ASSERT(mapped == host);  // a device maps host memory both ways or not at all
+    if (count > 0) {
+      traffic_.record(Direction::host_to_device, label, count * sizeof(T));
+      traffic_.record(Direction::device_to_host, label, count * sizeof(T));
+    }
+    return {static_cast<T*>(mapped), count};
+  }
+
+  /// Makes `host_src[0, count)` readable by the kernels, counted as one upload under
+  /// `label`: the host memory itself where the device reads it (`host_input`), else
+  /// uploaded into `dst` from `offset`. Returns where the kernels read it.
+  template <class T>
+  const T* upload_or_map(DeviceSpan<T> dst, std::uint64_t offset, const T* host_src, std::uint64_t count,
+                         const char* label) {
+    const T* mapped = host_input(host_src, count, label).data;
+    if (mapped != nullptr) return mapped;
+    upload(dst, offset, host_src, count, label);
+    return dst.data + offset;
+  }
+
   /// The device for device primitives, with their own small copies counted under `label`.
   CountedDevice<Device> counted_device(const char* label) { return {device_, traffic_, label}; }
 

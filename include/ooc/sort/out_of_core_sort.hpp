@@ -289,14 +289,31 @@ class OutOfCoreSorter {
     auto bucket_values = scope.template allocate<Value>(bucket_pairs, "sort.bucket_values");
     const std::size_t temp_bytes = device_radix_sort_temp_bytes<Key, Value>(bucket_pairs);
     auto temp = scope.template allocate<unsigned char>(temp_bytes, "sort.radix_temp");
+    // A bucket that goes back where it came from is sorted where it lies when the device
+    // reads and writes host memory (`DeviceArena::host_in_place`), the same upload and
+    // downloads counted: in-core, the sort then copies nothing.
+    const bool same_place = in_keys == out_keys && (config_.values_are_positions || in_values == out_values);
     for (std::uint64_t first = 0; first < n; first += bucket_pairs) {
       const std::uint64_t count = std::min(bucket_pairs, n - first);
-      arena_.upload(bucket_keys, 0, in_keys + first, count, "sort.bucket");
-      load_values(bucket_values, 0, in_values, first, count, "sort.bucket");
-      device_radix_sort_pairs(device, bucket_keys.data, bucket_values.data, count, temp.data, temp_bytes);
-      extract_samples(bucket_keys, count, first);
-      arena_.download(out_keys + first, bucket_keys, 0, count, "sort.bucket");
-      arena_.download(out_values + first, bucket_values, 0, count, "sort.bucket");
+      DeviceSpan<Key> keys{};
+      DeviceSpan<Value> values{};
+      if (same_place) keys = arena_.host_in_place(out_keys + first, count, "sort.bucket");
+      if (keys.data != nullptr) {
+        values = config_.values_are_positions ? arena_.host_output(out_values + first, count, "sort.bucket")
+                                              : arena_.host_in_place(out_values + first, count, "sort.bucket");
+        if (config_.values_are_positions) load_values(values, 0, in_values, first, count, "sort.bucket");
+      } else {
+        keys = bucket_keys.subspan(0, count);
+        values = bucket_values.subspan(0, count);
+        arena_.upload(keys, in_keys + first, "sort.bucket");
+        load_values(values, 0, in_values, first, count, "sort.bucket");
+      }
+      device_radix_sort_pairs(device, keys.data, values.data, count, temp.data, temp_bytes);
+      extract_samples(keys, count, first);
+      if (keys.data == bucket_keys.data) {
+        arena_.download(out_keys + first, keys, "sort.bucket");
+        arena_.download(out_values + first, values, "sort.bucket");
+      }
     }
   }
 
