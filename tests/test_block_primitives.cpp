@@ -5,6 +5,7 @@
 #include <doctest/doctest.h>
 
 #include <algorithm>
+#include <bitset>
 #include <cstring>
 #include <cstdint>
 #include <numeric>
@@ -15,6 +16,7 @@
 #include <ooc/device/block_reduce.hpp>
 #include <ooc/device/block_scan.hpp>
 #include <ooc/device/block_vote.hpp>
+#include <ooc/device/byte_match.hpp>
 
 #include "backends.hpp"
 
@@ -205,6 +207,30 @@ TEST_CASE("block float reductions are bit-identical on every equivalent device")
     }
     REQUIRE(std::memcmp(prefixes.data(), first_prefix.data(), prefixes.size() * sizeof(float)) == 0);
     REQUIRE(std::memcmp(reduced.data(), first_total.data(), reduced.size() * sizeof(float)) == 0);
+  }
+}
+
+TEST_CASE("byte_match_mask: the bit of every matching byte, the SSE2 form as the byte loop") {
+  std::mt19937_64 rng(5);
+  const std::uint8_t fixed[16] = {1, 0, 1, 1, 0xFF, 7, 1, 0, 0, 0, 0, 0, 0, 0, 0, 1};
+  CHECK(ooc::byte_match_mask(fixed, 1) == 0x804Du);
+  CHECK(ooc::byte_match_mask(fixed, 0xFF) == 0x10u);
+  CHECK(ooc::byte_match_mask(fixed, 9) == 0u);
+  for (int k = 0; k < 4000; ++k) {
+    std::uint8_t bytes[16];
+    for (std::uint8_t& b : bytes) b = std::uint8_t(rng() % 4 == 0 ? 0xFF : rng() % 4);
+    const std::uint8_t value = std::uint8_t(k % 5 == 0 ? 0xFF : rng() % 4);
+    std::uint32_t expected = 0;
+    for (std::uint32_t i = 0; i < 16; ++i) expected |= std::uint32_t(bytes[i] == value) << i;
+    REQUIRE(ooc::byte_match_mask(bytes, value) == expected);
+    REQUIRE(ooc::byte_match_mask_scalar(bytes, value) == expected);
+  }
+  // The masks' counts (`count_set_bits32`, bit-parallel where x86 has no POPCNT).
+  for (std::uint32_t x : {0u, 1u, 0x80000000u, 0xFFFFFFFFu, 0x804Du, 0x55555555u})
+    CHECK(ooc::count_set_bits32(x) == std::uint32_t(std::bitset<32>(x).count()));
+  for (int k = 0; k < 4000; ++k) {
+    const std::uint32_t x = std::uint32_t(rng());
+    REQUIRE(ooc::count_set_bits32(x) == std::uint32_t(std::bitset<32>(x).count()));
   }
 }
 

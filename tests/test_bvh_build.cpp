@@ -407,12 +407,6 @@ TEST_CASE("stage 3a: each root numbers its distinct vertices in ascending order,
                            std::size_t(std::lower_bound(sorted.begin(), sorted.end(), ids[i]) - sorted.begin());
     CHECK(ranks);
   }
-  // The mark masks other back ends compute a mark at a time are the same.
-  for (int k = 0; k < 2000; ++k) {
-    std::uint8_t marks[16];
-    for (std::uint8_t& b : marks) b = std::uint8_t(rng() % 2);
-    REQUIRE(ooc::detail::mark_mask(marks) == ooc::detail::mark_mask_scalar(marks));
-  }
 }
 
 TEST_CASE("stage 3b: the split by split bits equals the reference split on every range") {
@@ -463,12 +457,4 @@ TEST_CASE("stage 3b: the split by split bits equals the reference split on every
   CHECK(ooc::detail::split_bit(0, 1) == 0);
   CHECK(ooc::detail::split_bit(0, std::uint64_t(1) << 59) == 59);
   CHECK(ranges > 20000);
-  // The byte loop other back ends run finds the same byte.
-  for (int k = 0; k < 2000; ++k) {
-    std::uint8_t window[16];
-    for (std::uint8_t& b : window) b = std::uint8_t(rng() % 4 == 0 ? 0xFF : rng() % 8);
-    const std::uint32_t bit = std::uint32_t(rng() % 8);
-    window[rng() % 16] = std::uint8_t(bit);
-    REQUIRE(ooc::detail::first_split_bit(window, 0, bit) == ooc::detail::first_split_bit_scalar(window, 0, bit));
-  }
 }

@@ -101,12 +101,19 @@ OOC_HD inline std::uint32_t count_trailing_zeros32(std::uint32_t x) {
 #endif
 }
 
-/// Set bits of a 32-bit word.
+/// Set bits of a 32-bit word. Without the POPCNT instruction (x86-64's baseline has
+/// none) `__builtin_popcount` is a call into libgcc; the bit-parallel sum is a dozen
+/// inline operations.
 OOC_HD inline std::uint32_t count_set_bits32(std::uint32_t x) {
 #if defined(__CUDA_ARCH__)
   return std::uint32_t(__popc(x));
-#else
+#elif defined(__POPCNT__) || !(defined(__x86_64__) || defined(__i386__))
   return std::uint32_t(__builtin_popcount(x));
+#else
+  x = x - ((x >> 1) & 0x55555555u);
+  x = (x & 0x33333333u) + ((x >> 2) & 0x33333333u);
+  x = (x + (x >> 4)) & 0x0F0F0F0Fu;
+  return (x * 0x01010101u) >> 24;
 #endif
 }
 

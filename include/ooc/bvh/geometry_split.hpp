@@ -36,6 +36,7 @@
 #include "ooc/config.hpp"
 #include "ooc/device/block_radix_sort.hpp"
 #include "ooc/device/block_scan.hpp"
+#include "ooc/device/byte_match.hpp"
 #include "ooc/device/device_scan.hpp"
 #include "ooc/device/device_segmented_scan.hpp"
 #include "ooc/device/kernel.hpp"
@@ -45,7 +46,6 @@
 #include "ooc/memory/paged_array.hpp"
 #include "ooc/memory/round_driver.hpp"
 #include "ooc/scene/aabb.hpp"
-#include "ooc/scene/box_lanes.hpp"
 
 namespace ooc {
 
@@ -128,21 +128,8 @@ struct PagedGatherKernel {
   }
 };
 
-/// `mark_mask` a mark at a time, for back ends without `OOC_BOX_LANES` (and its test).
-OOC_HD inline std::uint32_t mark_mask_scalar(const std::uint8_t* marks) {
-  std::uint32_t mask = 0;
-  for (std::uint32_t k = 0; k < 16; ++k) mask |= std::uint32_t(marks[k] == 1) << k;
-  return mask;
-}
 /// Bit k set where `marks[k]` (k < 16) is 1: the set ids of a group of 16 marks, in order.
-OOC_HD inline std::uint32_t mark_mask(const std::uint8_t* marks) {
-#if OOC_BOX_LANES
-  return std::uint32_t(
-      _mm_movemask_epi8(_mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(marks)), _mm_set1_epi8(1))));
-#else
-  return mark_mask_scalar(marks);
-#endif
-}
+OOC_HD inline std::uint32_t mark_mask(const std::uint8_t* marks) { return byte_match_mask(marks, 1); }
 
 /// Kernel: the vertex deduplication of one root a block (Figure 8's keys, sort, VH and
 /// SVH, segmented by root). Block r numbers its root's distinct scene vertex ids in

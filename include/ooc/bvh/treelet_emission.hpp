@@ -19,6 +19,7 @@
 #include "ooc/bvh/hlbvh.hpp"
 #include "ooc/config.hpp"
 #include "ooc/device/block_scan.hpp"
+#include "ooc/device/byte_match.hpp"
 #include "ooc/device/kernel.hpp"
 #include "ooc/device/operators.hpp"
 #include "ooc/memory/arena.hpp"
@@ -34,27 +35,31 @@ inline constexpr std::uint32_t treelet_max_levels = 96;
 
 namespace detail {
 
+/// The candidates [lo, lo + n) for a node's split, the first code with `flag` (the node's
+/// highest differing bit) set, narrowed to at most `most`; returns the new lo and leaves
+/// the new n. Each step halves n whatever the probe gives: the probe only moves lo, by a
+/// select, so no branch depends on the codes (one on the probe had been mispredicted
+/// every other step).
+OOC_HD inline std::uint64_t narrow_split(const std::uint64_t* codes, std::uint64_t lo, std::uint64_t& n,
+                                         std::uint64_t flag, std::uint64_t most) {
+  while (n > most) {
+    const std::uint64_t half = n / 2;
+    lo = (codes[lo + half - 1] & flag) ? lo : lo + half;
+    n -= half;
+  }
+  return lo;
+}
+
 /// The split of the sorted codes [first, first + count) (count >= 2) by the rule of
 /// docs/BVH.md: the first code with the highest differing bit, or the middle of equal codes.
 /// The same rule as the reference builder's `radix_tree_split`, written again on purpose:
 /// the reference is the oracle and stays host code apart from the kernels (the tests'
 /// RecursiveRadixTree checks both against a third, linear formulation).
 OOC_HD inline std::uint64_t treelet_split(const std::uint64_t* codes, std::uint64_t first, std::uint64_t count) {
-  const std::uint64_t last = first + count - 1;
-  const std::uint64_t a = codes[first], b = codes[last];
+  const std::uint64_t a = codes[first], b = codes[first + count - 1];
   if (a == b) return first + count / 2;
-  const std::uint64_t bit = std::uint64_t(1) << (63 - count_leading_zeros64(a ^ b));
-  // The first of the candidates [lo, lo + n) with the bit set (the last one has it),
-  // halving n each step whatever the probe gives: the probe only moves lo, by a select,
-  // so no branch depends on the codes (one on the probe had been mispredicted every
-  // other step).
-  std::uint64_t lo = first + 1, n = last - first;
-  while (n > 1) {
-    const std::uint64_t half = n / 2;
-    lo = (codes[lo + half - 1] & bit) ? lo : lo + half;
-    n -= half;
-  }
-  return lo;
+  std::uint64_t n = count - 1;
+  return narrow_split(codes, first + 1, n, std::uint64_t(1) << (63 - count_leading_zeros64(a ^ b)), 1);
 }
 
 /// Bytes after each root's split bits (`split_bits_base`): what one 16-byte read from the
@@ -71,20 +76,9 @@ OOC_HD inline std::uint8_t split_bit(std::uint64_t before, std::uint64_t code) {
   return x == 0 ? std::uint8_t(0xFF) : std::uint8_t(63 - count_leading_zeros64(x));
 }
 
-/// `first_split_bit` a byte at a time, for back ends without `OOC_BOX_LANES` (and its test).
-OOC_HD inline std::uint64_t first_split_bit_scalar(const std::uint8_t* bits, std::uint64_t lo, std::uint32_t bit) {
-  while (bits[lo] != bit) ++lo;
-  return lo;
-}
 /// The first of `bits[lo, lo + 16)` equal to `bit` (one is).
 OOC_HD inline std::uint64_t first_split_bit(const std::uint8_t* bits, std::uint64_t lo, std::uint32_t bit) {
-#if OOC_BOX_LANES
-  const __m128i match =
-      _mm_cmpeq_epi8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(bits + lo)), _mm_set1_epi8(char(bit)));
-  return lo + count_trailing_zeros32(std::uint32_t(_mm_movemask_epi8(match)));
-#else
-  return first_split_bit_scalar(bits, lo, bit);
-#endif
+  return lo + count_trailing_zeros32(byte_match_mask(bits + lo, std::uint8_t(bit)));
 }
 
 /// `treelet_split` with the root's split bits (`split_bit`): the binary search over the
@@ -97,13 +91,8 @@ OOC_HD inline std::uint64_t treelet_split_by_bits(const std::uint64_t* codes, co
   const std::uint64_t a = codes[first], x = a ^ codes[first + count - 1];
   if (x == 0) return first + count / 2;
   const std::uint32_t bit = 63 - count_leading_zeros64(x);
-  const std::uint64_t flag = std::uint64_t(1) << bit;
-  std::uint64_t lo = first + 1, n = count - 1;
-  while (n > 16) {
-    const std::uint64_t half = n / 2;
-    lo = (codes[lo + half - 1] & flag) ? lo : lo + half;
-    n -= half;
-  }
+  std::uint64_t n = count - 1;
+  const std::uint64_t lo = narrow_split(codes, first + 1, n, std::uint64_t(1) << bit, 16);
   // The candidates [lo, lo + n), n <= 16; the 16 bytes from lo are the root's or its pad,
   // and the first match is the split (a later one lies past the node).
   return first_split_bit(bits, lo, bit);
