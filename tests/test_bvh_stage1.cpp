@@ -319,7 +319,11 @@ TEST_CASE("stage 1: an arena too small for the descriptor is refused with the by
   ooc::DeviceArena<Device> big(device, 64 << 20);
   auto unsorted = codes;
   std::swap(unsorted[10], unsorted[4000]);
-  CHECK_THROWS_AS(ooc::emit_root_treelet(big, unsorted.data(), unsorted.size(), config), std::invalid_argument);
+  std::size_t first_unsorted = 1;
+  while (unsorted[first_unsorted] >= unsorted[first_unsorted - 1]) ++first_unsorted;
+  CHECK_THROWS_WITH_AS(ooc::emit_root_treelet(big, unsorted.data(), unsorted.size(), config),
+                       ("ooc: block descriptor: codes are not sorted at index " + std::to_string(first_unsorted)).c_str(),
+                       std::invalid_argument);
   auto wide = codes;
   wide.back() = ~std::uint64_t(0);
   CHECK_THROWS_AS(ooc::emit_root_treelet(big, wide.data(), wide.size(), config), std::invalid_argument);

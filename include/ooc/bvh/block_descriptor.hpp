@@ -279,10 +279,14 @@ BlockDescriptor fill_block_descriptor(DeviceArena<Device>& arena, ArenaScope<Dev
     // code before b0.
     for (std::uint64_t b0 = 1; b0 < n; b0 += lo) {
       const std::uint64_t b1 = std::min(n, b0 + lo), pairs = b1 - b0;
-      for (std::uint64_t i = b0; i < b1; ++i) {
-        if (codes[i] < codes[i - 1])
-          throw std::invalid_argument("ooc: block descriptor: codes are not sorted at index " + std::to_string(i));
-      }
+      // The first unsorted index, over the host's threads (the 4M shelves' 32 MB of codes:
+      // 3.6-4.2 ms on one thread, 2.3-2.8 on two).
+      std::uint64_t unsorted = b1;
+#pragma omp parallel for schedule(static) reduction(min : unsorted)
+      for (std::int64_t i = std::int64_t(b0); i < std::int64_t(b1); ++i)
+        if (codes[i] < codes[i - 1]) unsorted = std::min(unsorted, std::uint64_t(i));
+      if (unsorted < b1)
+        throw std::invalid_argument("ooc: block descriptor: codes are not sorted at index " + std::to_string(unsorted));
       const std::uint64_t* bucket_codes =
           arena.upload_or_map(dev_codes, 0, codes + b0 - 1, pairs + 1, "stage1.bucket_codes");
       ++d.buckets;
