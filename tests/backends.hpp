@@ -37,8 +37,8 @@ inline ooc::CpuSimtDevice make_device_with_cache(std::size_t cache_bytes) {
 }
 
 /// Devices whose results must be bit-identical: 1 and 2 worker threads, in order and
-/// shuffled (two seeds), and one whose kernels never write host memory (results through
-/// device buffers and downloads, as on a discrete GPU).
+/// shuffled (two seeds), and one whose kernels never read or write host memory (inputs
+/// and results through device buffers, uploads and downloads, as on a discrete GPU).
 inline std::vector<ooc::CpuSimtOptions> equivalent_device_options() {
   std::vector<ooc::CpuSimtOptions> all;
   for (int threads : {1, 2}) {
@@ -50,10 +50,10 @@ inline std::vector<ooc::CpuSimtOptions> equivalent_device_options() {
       all.push_back(o);
     }
   }
-  ooc::CpuSimtOptions downloads;
-  downloads.threads = 2;
-  downloads.host_access = false;
-  all.push_back(downloads);
+  ooc::CpuSimtOptions buffers;
+  buffers.threads = 2;
+  buffers.host_access = false;
+  all.push_back(buffers);
   return all;
 }
 

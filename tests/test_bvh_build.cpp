@@ -213,6 +213,17 @@ TEST_CASE("hlbvh build: kernels that read and write host memory give the layout,
       CHECK(device->copy_counts().to_host_bytes == counted.to_host.bytes);
       CHECK(device->copy_counts().to_host_transfers == counted.to_host.transfers);
     }
+    // And the mapped paths ran. In-core, one round and one bucket each: the codes read by
+    // stage 1, 3b and the sort, and the indices by the setup, 36 bytes a triangle; the
+    // setup's codes, the sort's pairs and the segments written in place.
+    const std::uint64_t n = scene.triangle_count();
+    CHECK(b.copy_counts().mapped_to_device_bytes == 0);
+    CHECK(b.copy_counts().mapped_to_host_bytes == 0);
+    CHECK(a.copy_counts().mapped_to_device_bytes > 0);
+    if (arena_bytes == 48ull << 20) {
+      CHECK(a.copy_counts().mapped_to_device_bytes == 36 * n);
+      CHECK(a.copy_counts().mapped_to_host_bytes == 20 * n + 4 * std::uint64_t(ha.segments.size()));
+    }
     // The segments took no arena room (at the small arena the pools take what is left).
     CHECK(sa.peak_arena_bytes <= sb.peak_arena_bytes);
     if (arena_bytes == 48ull << 20) CHECK(sa.peak_arena_bytes < sb.peak_arena_bytes);

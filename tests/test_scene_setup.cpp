@@ -199,18 +199,32 @@ TEST_CASE("setup: device results equal the serial oracle, for every device, buck
     Setup reference = run_setup(reference_device, scene, everything, 0, grid);
     CHECK(reference.result.buckets == 1);
     check_against_serial(scene, reference);
-    {
-      // Outputs through device buffers and downloads: the same bits and the same traffic.
-      ooc::CpuSimtOptions downloads = reference_device.options();
-      downloads.host_access = false;
-      ooc::CpuSimtDevice device(downloads);
-      const Setup s = run_setup(device, scene, everything, 0, grid);
-      CHECK(same_bits(s.codes.data(), reference.codes.data(), n * 8));
-      CHECK(s.traffic.to_host.bytes == reference.traffic.to_host.bytes);
-      CHECK(s.traffic.to_host.transfers == reference.traffic.to_host.transfers);
-      CHECK(s.traffic.to_device.bytes == reference.traffic.to_device.bytes);
-      CHECK(device.copy_counts().to_host_bytes == s.traffic.to_host.bytes);
-      CHECK(reference_device.copy_counts().to_host_bytes == reference.traffic.to_host.bytes);
+    // Inputs uploaded and outputs downloaded through device buffers (host access off), or
+    // read and written where they lie: the same bits and the same traffic, resident and
+    // streamed as index slices, and each device's own counts equal to the arena's.
+    const std::uint64_t slice_bucket = std::max<std::uint64_t>(n / 3, 1);
+    for (const std::uint64_t bucket : {std::uint64_t(0), slice_bucket}) {
+      CAPTURE(bucket);
+      ooc::CpuSimtOptions buffers = reference_device.options();
+      buffers.host_access = false;
+      ooc::CpuSimtDevice mapping(reference_device.options()), device(buffers);
+      const Setup m = run_setup(mapping, scene, everything, bucket, grid);
+      const Setup s = run_setup(device, scene, everything, bucket, grid);
+      CHECK(same_bits(s.codes.data(), m.codes.data(), n * 8));
+      CHECK(same_bits(m.codes.data(), reference.codes.data(), n * 8));
+      CHECK(s.result.indexed_buckets == m.result.indexed_buckets);
+      CHECK(s.traffic.to_host == m.traffic.to_host);
+      CHECK(s.traffic.to_device == m.traffic.to_device);
+      for (const auto& [d, t] : {std::pair<const ooc::CpuSimtDevice*, const Setup*>{&mapping, &m}, {&device, &s}}) {
+        CHECK(d->copy_counts().to_host_bytes == t->traffic.to_host.bytes);
+        CHECK(d->copy_counts().to_host_transfers == t->traffic.to_host.transfers);
+        CHECK(d->copy_counts().to_device_bytes == t->traffic.to_device.bytes);
+        CHECK(d->copy_counts().to_device_transfers == t->traffic.to_device.transfers);
+      }
+      // Mapped: the indices read in place (resident, or an indexed bucket's slice).
+      CHECK(device.copy_counts().mapped_to_device_bytes == 0);
+      if (m.result.resident || m.result.indexed_buckets > 0) CHECK(mapping.copy_counts().mapped_to_device_bytes > 0);
+      if (m.result.resident) CHECK(mapping.copy_counts().mapped_to_device_bytes == 3 * n * scene.index_bytes());
     }
     for (const ooc::CpuSimtOptions& options : ooc_test::equivalent_device_options()) {
       ooc::CpuSimtDevice device(options);

@@ -237,17 +237,22 @@ TEST_CASE("out-of-core sort: values that are the positions are numbered on the d
     CHECK(st.traffic.to_device.bytes == uploaded.stats.traffic.to_device.bytes - 4 * c.n);
     CHECK(st.traffic.to_device.transfers == uploaded.stats.traffic.to_device.transfers - uploaded.stats.buckets);
     CHECK(st.traffic.to_host == uploaded.stats.traffic.to_host);
-    // Buckets sorted where they lie (the device maps host memory) or in the arena's
-    // buffers: the same pairs and the same traffic.
+    // Buckets sorted where they lie (the device maps host memory: every bucket, when they
+    // go back to the caller's arrays, an even number of levels) or in the arena's buffers:
+    // the same pairs and the same traffic.
     ooc::CpuSimtOptions buffers = options;
     buffers.host_access = false;
     for (const Result* mapped : {&uploaded, &numbered}) {
+      const ooc::OutOfCoreSortStats& ms = mapped->stats;
+      CHECK(ms.in_place_buckets == (!ms.resident && ms.merge_levels % 2 == 0 ? ms.buckets : 0));
       config.values_are_positions = mapped == &numbered;
       const Result r = run_sort(input, c.capacity, config, buffers);
       CHECK(r.keys == mapped->keys);
       CHECK(r.values == mapped->values);
-      CHECK(r.stats.traffic == mapped->stats.traffic);
+      CHECK(r.stats.traffic == ms.traffic);
+      CHECK(r.stats.in_place_buckets == 0);
     }
+    if (c.path == Path::one_bucket || c.path == Path::in_core_merges) CHECK(st.in_place_buckets == st.buckets);
   }
   // Positions that do not fit the values, and values that are no integers, are refused.
   auto device = ooc_test::make_device();

@@ -6,6 +6,7 @@
 #include "ooc/device/block_reduce.hpp"
 #include "ooc/device/block_scan.hpp"
 #include "ooc/device/block_vote.hpp"
+#include "ooc/device/byte_match.hpp"
 #include "ooc/device/cpu_simt.hpp"
 #include "ooc/device/device_compact.hpp"
 #include "ooc/device/device_radix_sort.hpp"

@@ -279,10 +279,12 @@ BlockDescriptor fill_block_descriptor(DeviceArena<Device>& arena, ArenaScope<Dev
     // code before b0.
     for (std::uint64_t b0 = 1; b0 < n; b0 += lo) {
       const std::uint64_t b1 = std::min(n, b0 + lo), pairs = b1 - b0;
-      // The first unsorted index, over the host's threads (the 4M shelves' 32 MB of codes:
-      // 3.6-4.2 ms on one thread, 2.3-2.8 on two).
+      // The first unsorted index, over the host's threads from 64K codes (the 4M shelves'
+      // 32 MB of codes: 3.6-4.2 ms on one thread, 2.3-2.8 on two; a small arena's buckets
+      // are too short to wake them).
+      constexpr std::uint64_t parallel_check_from = std::uint64_t(1) << 16;
       std::uint64_t unsorted = b1;
-#pragma omp parallel for schedule(static) reduction(min : unsorted)
+#pragma omp parallel for schedule(static) reduction(min : unsorted) if (pairs >= parallel_check_from)
       for (std::int64_t i = std::int64_t(b0); i < std::int64_t(b1); ++i)
         if (codes[i] < codes[i - 1]) unsorted = std::min(unsorted, std::uint64_t(i));
       if (unsorted < b1)

@@ -57,6 +57,10 @@ struct DeviceCopyCounts {
   std::uint64_t to_device_transfers = 0;  ///< Copies host -> device.
   std::uint64_t to_host_bytes = 0;        ///< Bytes copied device -> host.
   std::uint64_t to_host_transfers = 0;    ///< Copies device -> host.
+  /// Of `to_device_bytes`, those kernels read where they lay in host memory (`host_input`).
+  std::uint64_t mapped_to_device_bytes = 0;
+  /// Of `to_host_bytes`, those kernels wrote straight into host memory (`host_output`).
+  std::uint64_t mapped_to_host_bytes = 0;
 };
 
 /// Launch count and wall time of every kernel label, for statistics and logs.
@@ -434,6 +438,7 @@ class CpuSimtDevice {
     if (bytes > 0) {
       copies_.to_host_bytes += bytes;
       copies_.to_host_transfers += 1;
+      copies_.mapped_to_host_bytes += bytes;
     }
     return host;
   }
@@ -441,16 +446,19 @@ class CpuSimtDevice {
   /// input the kernels only read: the kernels' loads take the place of a device buffer and
   /// its upload, which count as one host-to-device copy of `bytes`. Here it is `host`
   /// itself (4M triangles in-core: stages 1 and 3b read the codes, the setup the indices,
-  /// where they lie, 110 MB not copied; with `host_output` the sort sorts its bucket where
-  /// it lies, 77 MB more). Null when `CpuSimtOptions::host_access` is off. A CUDA back
+  /// where they lie, 108 MiB not copied; with `host_output` the sort sorts its bucket where
+  /// it lies, 77 MiB more). Null when `CpuSimtOptions::host_access` is off. A CUDA back
   /// end on a discrete GPU returns null and keeps the upload (a kernel reading mapped
   /// pinned memory crosses the bus on every load, and most inputs are read more than
-  /// once); one on a coherent system may return the pointer.
+  /// once); one on a coherent system may return the device pointer. A device maps host
+  /// memory both ways or neither, and `host_input` and `host_output` of the same memory
+  /// give the same pointer (`DeviceArena::host_in_place` relies on it).
   const void* host_input(const void* host, std::size_t bytes) {
     if (!options_.host_access) return nullptr;
     if (bytes > 0) {
       copies_.to_device_bytes += bytes;
       copies_.to_device_transfers += 1;
+      copies_.mapped_to_device_bytes += bytes;
     }
     return host;
   }

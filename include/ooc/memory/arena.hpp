@@ -276,9 +276,10 @@ class DeviceArena {
   template <class T>
   DeviceSpan<T> host_in_place(T* host, std::uint64_t count, const char* label) {
     const std::size_t bytes = std::size_t(count * sizeof(T));
-    if (device_.host_input(host, bytes) == nullptr) return {nullptr, 0};
+    const void* read = device_.host_input(host, bytes);
+    if (read == nullptr) return {nullptr, 0};
     void* mapped = device_.host_output(host, bytes);
-    OOC_ASSERT(mapped == host);  // a device maps host memory both ways or not at all
+    OOC_ASSERT(mapped == read);  // a device maps host memory both ways or neither, to one pointer
     if (count > 0) {
       traffic_.record(Direction::host_to_device, label, count * sizeof(T));
       traffic_.record(Direction::device_to_host, label, count * sizeof(T));
@@ -292,6 +293,7 @@ class DeviceArena {
   template <class T>
   const T* upload_or_map(DeviceSpan<T> dst, std::uint64_t offset, const T* host_src, std::uint64_t count,
                          const char* label) {
+    OOC_ASSERT(offset + count <= dst.size);  // the buffer holds them, mapped or not
     const T* mapped = host_input(host_src, count, label).data;
     if (mapped != nullptr) return mapped;
     upload(dst, offset, host_src, count, label);

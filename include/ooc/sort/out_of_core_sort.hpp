@@ -75,6 +75,7 @@ struct OutOfCoreSortStats {
   std::uint64_t in_core_merges = 0;  ///< Merges of two runs that fit the arena together.
   std::uint64_t sampled_merges = 0;  ///< Hagerup–Rüb merges.
   std::uint64_t sampled_rounds = 0;  ///< Rounds of the sampled merges.
+  std::uint64_t in_place_buckets = 0;  ///< Buckets sorted where they lay in host memory (`DeviceArena::host_in_place`).
   bool resident = false;             ///< The runs stayed in the arena between levels (it held the pairs twice beside a bucket sort).
   double bucket_seconds = 0.0;       ///< Wall time of the bucket sorts.
   double merge_seconds = 0.0;        ///< Wall time of the merge levels.
@@ -238,7 +239,7 @@ class OutOfCoreSorter {
 
     // Buckets: upload, sort in-core, take the samples, download.
     auto start = std::chrono::steady_clock::now();
-    sort_buckets(keys, values, dst_keys, dst_values, n, p.bucket_pairs);
+    sort_buckets(keys, values, dst_keys, dst_values, n, p.bucket_pairs, stats);
     stats.bucket_seconds = seconds_since(start);
     std::swap(src_keys, dst_keys);
     std::swap(src_values, dst_values);
@@ -282,7 +283,7 @@ class OutOfCoreSorter {
   }
 
   void sort_buckets(const Key* in_keys, const Value* in_values, Key* out_keys, Value* out_values, std::uint64_t n,
-                    std::uint64_t bucket_pairs) {
+                    std::uint64_t bucket_pairs, OutOfCoreSortStats& stats) {
     auto device = arena_.counted_device("sort.bucket_sort");
     ArenaScope<Device> scope(arena_);
     auto bucket_keys = scope.template allocate<Key>(bucket_pairs, "sort.bucket_keys");
@@ -299,6 +300,7 @@ class OutOfCoreSorter {
       DeviceSpan<Value> values{};
       if (same_place) keys = arena_.host_in_place(out_keys + first, count, "sort.bucket");
       if (keys.data != nullptr) {
+        ++stats.in_place_buckets;
         values = config_.values_are_positions ? arena_.host_output(out_values + first, count, "sort.bucket")
                                               : arena_.host_in_place(out_values + first, count, "sort.bucket");
         if (config_.values_are_positions) load_values(values, 0, in_values, first, count, "sort.bucket");
