@@ -7,10 +7,12 @@
 /// Why: the binary walk waits on a node's two boxes and tests them one at a time; on the
 /// bunny a bounce ray tested ~57 boxes at ~45 cycles each, and Embree's own Morton tree
 /// walked wide traced the same rays 2.3-3.3x faster (docs/BENCHMARKS.md, session 12).
-/// The collapse is the usual one for wide BVHs from binary ones: a wide node starts from
-/// a binary node's two children and repeatedly opens the inner child of largest surface
-/// area, until it has eight children or only leaves (Wald, Benthin, Boulos, "Getting Rid
-/// of Packets", 2008, and Embree's BVH4 and BVH8 from BVH2 collapse follow the same rule).
+/// The collapse picks, bottom-up, which binary nodes become wide nodes, lanes or leaves at
+/// the least SAH cost (Ylitie, Karras and Laine, "Efficient Incoherent Ray Traversal on
+/// GPUs Through Compressed Wide BVHs", HPG 2017, §3.1), rather than the greedy rule of
+/// opening the lane of largest area while one is free (Wald, Benthin, Boulos, "Getting Rid
+/// of Packets", 2008; Embree's BVH4 and BVH8 from BVH2): the greedy rule leaves many
+/// bottom nodes of two or three lanes.
 ///
 /// What stays: the boxes are the binary tree's own boxes, tested by the same arithmetic
 /// (`intersect_box`'s operations and order lane by lane, so each lane's decision and
@@ -23,14 +25,15 @@
 /// Segments: a wide treelet is one contiguous run of words like a binary one (nodes, then
 /// the local indices and vertices, or the corners in place), paged by the same segment
 /// table. A wide node is 256
-/// bytes against a binary node's 32; subtrees of up to three triangles become one leaf
+/// bytes against a binary node's 32; subtrees of up to three triangles may become one leaf
 /// (`WidenConfig::leaf_triangles`), so the wide form takes fewer bytes than the binary
-/// one: on the 4M shelves (leaf size 1), 191 MB against 293 MB.
+/// one: on the 4M shelves (leaf size 1), 161 MB against 293 MB.
 #pragma once
 
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -156,67 +159,118 @@ struct WideHlbvh {
 
 namespace detail {
 
+/// Costs of the collapse's SAH (`widen_binary_tree`), per unit of a box's area: a wide
+/// node's visit (eight boxes in two register passes, then the order of the lanes met), and
+/// a leaf's per group of four triangles (the corner test's four lanes at once). Equal: on
+/// the 4M shelves leaf costs from 0.5 to 4 moved the nodes a bounce ray visits by under
+/// 2 % and the wide nodes by 3 % (docs/TRACE.md).
+inline constexpr double wide_node_cost = 1.0;
+inline constexpr double wide_leaf_group_cost = 1.0;
+
 /// Appends the wide nodes of the BFS-ordered binary tree of `node_count` nodes (`boxes`,
 /// `links`, children adjacent) to `out`: BFS order, node 0 from the root's children, or
 /// the root alone when it is a leaf. Children keep the binary order (lower primitives
 /// first), so the form is a function of the tree alone. A leaf lane takes its binary
 /// leaf's link (a triangle range, or a treelet in the top tree); with `leaf_triangles` > 1
-/// a subtree of at most that many triangles becomes one leaf over its range.
+/// a subtree of at most that many triangles may become one leaf over its range.
+///
+/// Which binary nodes become wide nodes, lanes or leaves is the choice of least SAH cost
+/// (see the file comment): bottom-up, C(j, i) is the least cost of subtree j as at most i
+/// lanes of its parent: one lane (a leaf, or a wide node whose lanes are its children's
+/// best split of eight), or its two children's best split of the i. Ties keep one lane
+/// (fewer lanes), then the left child's fewest lanes. On the 4M shelves (leaves of up to 3
+/// triangles) it makes 0.74x the greedy collapse's wide nodes, on the bunny 0.64x.
 inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uint32_t node_count,
                               std::uint32_t leaf_triangles, std::vector<WideNode>& out) {
   const std::size_t base = out.size();
-  // Each binary node's triangle range, children before parents (BFS order reversed).
+  constexpr std::uint32_t L = wide_lanes;
+  // Each binary node's triangle range, and the costs, children before parents (BFS order
+  // reversed). `single[j]`: C(j, 1); `split[j]` [i - 1]: D(j, i), the least cost of j's
+  // children as at most i lanes, and `share[j][i - 1]` the left child's lanes in it.
   std::vector<std::uint32_t> first(node_count), count(node_count);
+  std::vector<double> single(node_count), split(std::size_t(node_count) * L);
+  std::vector<std::uint8_t> share(std::size_t(node_count) * L), leaf(node_count);
+  auto cost = [&](std::uint32_t j, std::uint32_t lanes) {  // C(j, lanes)
+    return links[j].is_inner() && split[std::size_t(j) * L + lanes - 1] < single[j] ? split[std::size_t(j) * L + lanes - 1]
+                                                                                   : single[j];
+  };
   for (std::uint32_t j = node_count; j-- > 0;) {
     const NodeLink link = links[j];
-    first[j] = link.is_inner() ? first[link.index] : link.index;
-    count[j] = link.is_inner() ? count[link.index] + count[link.index + 1] : link.count;
+    const double area = box_area(boxes[j]);
+    if (!link.is_inner()) {
+      // A binary leaf is a leaf in every form: its own cost decides nothing.
+      first[j] = link.index;
+      count[j] = link.count;
+      single[j] = area * wide_leaf_group_cost;
+      leaf[j] = 1;
+      continue;
+    }
+    const std::uint32_t a = link.index, b = link.index + 1;
+    first[j] = first[a];
+    count[j] = count[a] + count[b];
+    double* d = &split[std::size_t(j) * L];
+    std::uint8_t* k_of = &share[std::size_t(j) * L];
+    d[0] = std::numeric_limits<double>::infinity();  // two children never fit one lane
+    k_of[0] = 0;
+    for (std::uint32_t i = 2; i <= L; ++i) {
+      d[i - 1] = std::numeric_limits<double>::infinity();
+      for (std::uint32_t k = 1; k < i; ++k) {
+        const double c = cost(a, k) + cost(b, i - k);
+        if (c < d[i - 1]) d[i - 1] = c, k_of[i - 1] = std::uint8_t(k);
+      }
+    }
+    const double as_node = area * wide_node_cost + d[L - 1];
+    const bool may_leaf = leaf_triangles > 1 && count[j] <= leaf_triangles;
+    const double as_leaf = may_leaf ? area * wide_leaf_group_cost * double((count[j] + 3) / 4) : std::numeric_limits<double>::infinity();
+    leaf[j] = as_leaf <= as_node ? 1 : 0;
+    single[j] = leaf[j] ? as_leaf : as_node;
   }
-  auto opens = [&](std::uint32_t j) { return links[j].is_inner() && (leaf_triangles <= 1 || count[j] > leaf_triangles); };
+  // The lanes subtree j gives its parent when it has `lanes` of them, in binary order.
+  std::uint32_t lanes[L];
+  std::uint32_t used = 0;
+  auto place = [&](auto&& self, std::uint32_t j, std::uint32_t lanes_left) -> void {
+    if (!links[j].is_inner() || lanes_left == 1 || !(split[std::size_t(j) * L + lanes_left - 1] < single[j])) {
+      lanes[used++] = j;
+      return;
+    }
+    const std::uint32_t k = share[std::size_t(j) * L + lanes_left - 1];
+    self(self, links[j].index, k);
+    self(self, links[j].index + 1, lanes_left - k);
+  };
+  // The lanes of the wide node made from inner binary node j: its children's best split.
+  auto children_of = [&](std::uint32_t j) {
+    used = 0;
+    const std::uint32_t k = share[std::size_t(j) * L + L - 1];
+    place(place, links[j].index, k);
+    place(place, links[j].index + 1, L - k);
+  };
   std::vector<std::uint32_t> sources{0};  // binary node whose children start wide node i
   for (std::size_t i = 0; i < sources.size(); ++i) {
     const std::uint32_t b = sources[i];
-    std::uint32_t lanes[wide_lanes];
-    std::uint32_t used = 0;
-    if (opens(b)) {
-      lanes[used++] = links[b].index;
-      lanes[used++] = links[b].index + 1;
+    if (links[b].is_inner() && !(i == 0 && leaf[b])) {
+      children_of(b);
     } else {
-      lanes[used++] = b;
-    }
-    // Open the inner lane of largest area (the first among equals) while a lane is free.
-    while (used < wide_lanes) {
-      std::uint32_t open = wide_lanes;
-      double most = -1.0;
-      for (std::uint32_t l = 0; l < used; ++l) {
-        if (!opens(lanes[l])) continue;
-        const double a = box_area(boxes[lanes[l]]);
-        if (a > most) most = a, open = l;
-      }
-      if (open == wide_lanes) break;
-      const std::uint32_t left = links[lanes[open]].index;
-      for (std::uint32_t l = used; l > open + 1; --l) lanes[l] = lanes[l - 1];
-      lanes[open] = left;
-      lanes[open + 1] = left + 1;
-      ++used;
+      used = 1;  // the root alone: a binary leaf or a subtree the cost makes one leaf
+      lanes[0] = b;
     }
     WideNode n;
-    for (std::uint32_t l = 0; l < wide_lanes; ++l) {
+    for (std::uint32_t l = 0; l < L; ++l) {
       const bool live = l < used;
-      n.set_box(l, live ? boxes[lanes[l]] : Aabb::empty());
+      const std::uint32_t j = live ? lanes[l] : 0;
+      n.set_box(l, live ? boxes[j] : Aabb::empty());
       if (!live) {
         n.child[l] = 0;
         n.count[l] = wide_empty_lane;
-      } else if (opens(lanes[l])) {
+      } else if (!leaf[j]) {
         n.child[l] = std::uint32_t(sources.size());
         n.count[l] = 0;
-        sources.push_back(lanes[l]);
-      } else if (!links[lanes[l]].is_inner()) {
-        n.child[l] = links[lanes[l]].index;
-        n.count[l] = links[lanes[l]].count;
+        sources.push_back(j);
+      } else if (!links[j].is_inner()) {
+        n.child[l] = links[j].index;
+        n.count[l] = links[j].count;
       } else {
-        n.child[l] = first[lanes[l]];
-        n.count[l] = count[lanes[l]];
+        n.child[l] = first[j];
+        n.count[l] = count[j];
       }
     }
     out.push_back(n);
@@ -229,11 +283,11 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
 
 /// Options of `widen_hlbvh`.
 struct WidenConfig {
-  /// A binary subtree of at most this many triangles becomes one wide leaf over its range
-  /// (the binary leaves stay leaves whatever their size). Larger leaves trade box tests
-  /// for triangle tests; the hits are the same bits for any value. 3: on the 4M shelves'
-  /// bounce rays (session 16, docs/TRACE.md) as fast as 2 and faster than 1 or 4, with
-  /// 0.54x the bytes of 1 (191 MB against 351 MB; 2: 234 MB, 4: 156 MB).
+  /// A binary subtree of at most this many triangles may become one wide leaf over its
+  /// range, where the collapse's cost says so (the binary leaves stay leaves whatever their
+  /// size). Larger leaves trade box tests for triangle tests; the hits are the same bits
+  /// for any value. 3: on the 4M shelves' bounce rays (session 16, greedy collapse,
+  /// docs/TRACE.md) as fast as 2 and faster than 1 or 4, with 0.54x the bytes of 1.
   std::uint32_t leaf_triangles = 3;
   /// Leaves hold their triangles' corners in place of local indices and vertices
   /// (trace/leaf_corners.hpp): one dependent load fewer a leaf and four triangles tested
@@ -277,11 +331,17 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
   w.triangle_ids = h.triangle_ids;
   w.treelets.resize(h.treelets.size());
   std::vector<std::vector<WideNode>> nodes(h.treelets.size());
+  // Treelets widen independently, over the host's threads (each one's nodes are a
+  // function of its binary tree alone, so the form is the same for any thread count).
+  const std::int64_t treelet_count = std::int64_t(h.treelets.size());
+#pragma omp parallel for schedule(dynamic, 1)
+  for (std::int64_t k = 0; k < treelet_count; ++k) {
+    const TreeletView v = h.treelet(std::size_t(k));
+    detail::widen_binary_tree(v.boxes, v.links, v.node_count, config.leaf_triangles, nodes[std::size_t(k)]);
+  }
   std::uint64_t words = 0;
   for (std::size_t k = 0; k < h.treelets.size(); ++k) {
     const TreeletSegment& s = h.treelets[k];
-    const TreeletView v = h.treelet(k);
-    detail::widen_binary_tree(v.boxes, v.links, v.node_count, config.leaf_triangles, nodes[k]);
     WideTreeletSegment& ws = w.treelets[k];
     ws.offset = words;
     ws.first_primitive = s.first_primitive;
