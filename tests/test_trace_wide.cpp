@@ -173,6 +173,70 @@ void check_top(const ooc::Hlbvh& h, const ooc::WideHlbvh& w) {
   CHECK(treelets_once == h.treelets.size());
 }
 
+/// The collapse's cost of wide treelet `v` (ooc::detail::wide_node_cost and
+/// wide_leaf_group_cost), from its lanes: each inner lane's box area times a node's cost,
+/// each leaf lane's times a leaf's per group of four triangles (the root's own box is the
+/// same in every form, left out).
+double wide_cost(const ooc::WideTreeletView& v) {
+  double cost = 0;
+  for (std::uint32_t i = 0; i < v.node_count; ++i)
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+      const std::uint32_t c = v.nodes[i].count[l];
+      if (c == ooc::wide_empty_lane) continue;
+      const double area = ooc::box_area(v.nodes[i].box(l));
+      cost += c == 0 ? area * ooc::detail::wide_node_cost
+                     : area * ooc::detail::wide_leaf_group_cost * double((c + 3) / 4);
+    }
+  return cost;
+}
+
+/// The same cost of another collapse of binary treelet `b`, the oracle's: each wide node
+/// starts from its binary node's children and opens an inner lane while one is free, the
+/// one of largest area (`rng` null: the greedy collapse of Wald, Benthin and Boulos) or one
+/// at random; subtrees of at most `leaf_triangles` triangles stay leaves (with more than 1).
+double other_collapse_cost(const ooc::TreeletView& b, std::uint32_t leaf_triangles, std::mt19937* rng) {
+  std::vector<std::uint32_t> count(b.node_count);
+  for (std::uint32_t j = b.node_count; j-- > 0;)
+    count[j] = b.links[j].is_inner() ? count[b.links[j].index] + count[b.links[j].index + 1] : b.links[j].count;
+  auto opens = [&](std::uint32_t j) { return b.links[j].is_inner() && (leaf_triangles <= 1 || count[j] > leaf_triangles); };
+  double cost = 0;
+  std::vector<std::uint32_t> sources{0};
+  for (std::size_t i = 0; i < sources.size(); ++i) {
+    std::vector<std::uint32_t> lanes;
+    if (opens(sources[i])) {
+      lanes = {b.links[sources[i]].index, b.links[sources[i]].index + 1};
+    } else {
+      lanes = {sources[i]};
+    }
+    while (lanes.size() < ooc::wide_lanes) {
+      std::vector<std::size_t> open;
+      for (std::size_t l = 0; l < lanes.size(); ++l)
+        if (opens(lanes[l])) open.push_back(l);
+      if (open.empty()) break;
+      std::size_t pick = open[0];
+      if (rng != nullptr) {
+        pick = open[std::uniform_int_distribution<std::size_t>(0, open.size() - 1)(*rng)];
+      } else {
+        for (std::size_t l : open)
+          if (ooc::box_area(b.boxes[lanes[l]]) > ooc::box_area(b.boxes[lanes[pick]])) pick = l;
+      }
+      const std::uint32_t left = b.links[lanes[pick]].index;
+      lanes[pick] = left;
+      lanes.insert(lanes.begin() + std::ptrdiff_t(pick) + 1, left + 1);
+    }
+    for (std::uint32_t j : lanes) {
+      const double area = ooc::box_area(b.boxes[j]);
+      if (opens(j)) {
+        cost += area * ooc::detail::wide_node_cost;
+        sources.push_back(j);
+      } else {
+        cost += area * ooc::detail::wide_leaf_group_cost * double((count[j] + 3) / 4);
+      }
+    }
+  }
+  return cost;
+}
+
 /// Rays whose wide and binary hits are the same bits, and rays the binary walk hits.
 struct Agreement {
   std::uint64_t same = 0;
@@ -261,6 +325,43 @@ TEST_CASE("wide: the collapse keeps every binary leaf and box, each triangle in 
     MESSAGE(c.spec, " (leaf ", c.leaf, "): ", h.node_count() - h.top_links.size(), " binary treelet nodes, ", wide_nodes,
             " wide; ", h.structure_bytes(), " against ", w.structure_bytes(), " bytes");
   }
+}
+
+TEST_CASE("wide: the collapse costs no more than the greedy collapse or random ones") {
+  // The least-cost collapse (Ylitie, Karras and Laine 2017) against other valid collapses
+  // of the same binary treelets: the greedy one (largest area first) and eight random
+  // opening orders a treelet. None may cost less; the greedy one should cost more
+  // somewhere (else the cost would not be choosing anything).
+  const std::string bunny = std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj";
+  for (const std::string& spec : {bunny, std::string("builtin:soup:triangles=5000")})
+    for (const std::uint32_t wide_leaf : {1u, 3u, 8u}) {
+      CAPTURE(spec);
+      CAPTURE(wide_leaf);
+      const ooc::LoadedScene loaded = ooc::load_scene(spec);
+      const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), 2048, 1);
+      ooc::WidenConfig widen;
+      widen.leaf_triangles = wide_leaf;
+      const ooc::WideHlbvh w = ooc::widen_hlbvh(h, widen);
+      std::mt19937 rng(7);
+      std::uint64_t costlier_others = 0, cheaper_others = 0, greedy_costlier = 0;
+      double least = 0, greedy = 0;
+      for (std::size_t k = 0; k < h.treelets.size(); ++k) {
+        const double ours = wide_cost(w.treelet(k)), theirs = other_collapse_cost(h.treelet(k), wide_leaf, nullptr);
+        least += ours;
+        greedy += theirs;
+        cheaper_others += theirs < ours * (1 - 1e-12) ? 1 : 0;
+        greedy_costlier += theirs > ours * (1 + 1e-12) ? 1 : 0;
+        for (int trial = 0; trial < 8; ++trial) {
+          const double random = other_collapse_cost(h.treelet(k), wide_leaf, &rng);
+          cheaper_others += random < ours * (1 - 1e-12) ? 1 : 0;
+          costlier_others += random > ours * (1 + 1e-12) ? 1 : 0;
+        }
+      }
+      CHECK(cheaper_others == 0);
+      CHECK(greedy_costlier > 0);
+      CHECK(costlier_others > 0);
+      MESSAGE(spec, " (wide leaves of ", wide_leaf, "): cost ", least, " against the greedy collapse's ", greedy);
+    }
 }
 
 TEST_CASE("wide: the corners laid in place from the indexed form, for no triangle, one and two") {
