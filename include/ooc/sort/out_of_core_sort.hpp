@@ -237,7 +237,8 @@ class OutOfCoreSorter {
       std::swap(src_values, dst_values);
     }
 
-    // Buckets: upload, sort in-core, take the samples, download.
+    // Buckets: each sorted in-core (uploaded and downloaded, or where it lies), its
+    // samples taken.
     auto start = std::chrono::steady_clock::now();
     sort_buckets(keys, values, dst_keys, dst_values, n, p.bucket_pairs, stats);
     stats.bucket_seconds = seconds_since(start);
@@ -301,9 +302,12 @@ class OutOfCoreSorter {
       if (same_place) keys = arena_.host_in_place(out_keys + first, count, "sort.bucket");
       if (keys.data != nullptr) {
         ++stats.in_place_buckets;
-        values = config_.values_are_positions ? arena_.host_output(out_values + first, count, "sort.bucket")
-                                              : arena_.host_in_place(out_values + first, count, "sort.bucket");
-        if (config_.values_are_positions) load_values(values, 0, in_values, first, count, "sort.bucket");
+        if (config_.values_are_positions) {
+          values = arena_.host_output(out_values + first, count, "sort.bucket");
+          load_values(values, 0, in_values, first, count, "sort.bucket");
+        } else {
+          values = arena_.host_in_place(out_values + first, count, "sort.bucket");
+        }
       } else {
         keys = bucket_keys.subspan(0, count);
         values = bucket_values.subspan(0, count);
