@@ -11,6 +11,8 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <functional>
+#include <limits>
 #include <random>
 #include <set>
 #include <stdexcept>
@@ -173,17 +175,17 @@ void check_top(const ooc::Hlbvh& h, const ooc::WideHlbvh& w) {
   CHECK(treelets_once == h.treelets.size());
 }
 
-/// The collapse's cost of wide treelet `v` (ooc::detail::wide_node_cost and
+/// The collapse's cost of the wide tree `nodes` (ooc::detail::wide_node_cost and
 /// wide_leaf_group_cost), from its lanes: each inner lane's box area times a node's cost,
 /// each leaf lane's times a leaf's per group of four triangles (the root's own box is the
 /// same in every form, left out).
-double wide_cost(const ooc::WideTreeletView& v) {
+double wide_cost(const ooc::WideNode* nodes, std::uint32_t node_count) {
   double cost = 0;
-  for (std::uint32_t i = 0; i < v.node_count; ++i)
+  for (std::uint32_t i = 0; i < node_count; ++i)
     for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
-      const std::uint32_t c = v.nodes[i].count[l];
+      const std::uint32_t c = nodes[i].count[l];
       if (c == ooc::wide_empty_lane) continue;
-      const double area = ooc::box_area(v.nodes[i].box(l));
+      const double area = ooc::box_area(nodes[i].box(l));
       cost += c == 0 ? area * ooc::detail::wide_node_cost
                      : area * ooc::detail::wide_leaf_group_cost * double((c + 3) / 4);
     }
@@ -235,6 +237,112 @@ double other_collapse_cost(const ooc::TreeletView& b, std::uint32_t leaf_triangl
     }
   }
   return cost;
+}
+
+/// A random BFS-ordered binary tree (children adjacent) of `leaves` leaves of 1 to 4
+/// triangles each, over random boxes, parents a little larger than their children's union.
+struct RandomTree {
+  std::vector<ooc::Aabb> boxes;
+  std::vector<ooc::NodeLink> links;
+  std::uint32_t triangles = 0;
+};
+RandomTree random_tree(std::uint32_t leaves, std::mt19937& rng) {
+  struct Node {
+    int left = -1, right = -1;
+    ooc::Aabb box;
+    std::uint32_t first = 0, count = 0;
+  };
+  std::vector<Node> nodes;
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::uint32_t next = 0;
+  auto make = [&](auto&& self, std::uint32_t n) -> int {
+    const int id = int(nodes.size());
+    nodes.emplace_back();
+    if (n == 1) {
+      const float x = u(rng), y = u(rng), z = u(rng);
+      nodes[id].box = ooc::Aabb{{x, y, z}, {x + 0.3f * u(rng), y + 0.3f * u(rng), z + 0.3f * u(rng)}};
+      nodes[id].first = next;
+      nodes[id].count = 1 + std::uint32_t(rng() % 4);
+      next += nodes[id].count;
+      return id;
+    }
+    const std::uint32_t k = 1 + std::uint32_t(rng() % (n - 1));
+    const int l = self(self, k), r = self(self, n - k);
+    ooc::Aabb box = nodes[l].box;
+    box.grow(nodes[r].box.lo);
+    box.grow(nodes[r].box.hi);
+    box.hi.x += 0.01f * u(rng);
+    nodes[id].left = l, nodes[id].right = r, nodes[id].box = box;
+    return id;
+  };
+  const int root = make(make, leaves);
+  RandomTree t;
+  t.triangles = next;
+  std::vector<int> queue{root};
+  for (std::size_t i = 0; i < queue.size(); ++i) {
+    const Node& n = nodes[std::size_t(queue[i])];
+    t.boxes.push_back(n.box);
+    if (n.left < 0) {
+      t.links.push_back(ooc::NodeLink{n.first, n.count});
+    } else {
+      t.links.push_back(ooc::NodeLink{std::uint32_t(queue.size()), 0});
+      queue.push_back(n.left);
+      queue.push_back(n.right);
+    }
+  }
+  return t;
+}
+
+/// The least cost (as `wide_cost` counts it) of any collapse of `t`, by enumerating every
+/// set of at most eight lanes under each wide node: the independent oracle of the
+/// collapse's dynamic program.
+double least_collapse_cost(const RandomTree& t, std::uint32_t leaf_triangles) {
+  const std::size_t n = t.links.size();
+  std::vector<std::uint32_t> count(n);
+  for (std::size_t j = n; j-- > 0;)
+    count[j] = t.links[j].is_inner() ? count[t.links[j].index] + count[t.links[j].index + 1] : t.links[j].count;
+  const double none = std::numeric_limits<double>::infinity();
+  auto leaf_cost = [&](std::size_t j) {
+    const bool may = !t.links[j].is_inner() || (leaf_triangles > 1 && count[j] <= leaf_triangles);
+    return may ? ooc::box_area(t.boxes[j]) * ooc::detail::wide_leaf_group_cost * double((count[j] + 3) / 4) : none;
+  };
+  // Every cut of subtree j into at most `most` lanes: j itself, or a cut of each child.
+  auto cuts = [&](auto&& self, std::uint32_t j, std::uint32_t most) -> std::vector<std::vector<std::uint32_t>> {
+    std::vector<std::vector<std::uint32_t>> all{{j}};
+    if (!t.links[j].is_inner() || most < 2) return all;
+    for (const auto& a : self(self, t.links[j].index, most - 1))
+      for (const auto& b : self(self, t.links[j].index + 1, most - 1))
+        if (a.size() + b.size() <= most) {
+          std::vector<std::uint32_t> c = a;
+          c.insert(c.end(), b.begin(), b.end());
+          all.push_back(c);
+        }
+    return all;
+  };
+  std::vector<double> lanes_memo(n, -1.0);
+  // The least cost of inner node j's lanes as a wide node, and of j as one lane.
+  std::function<double(std::uint32_t)> best_lanes, best_lane;
+  best_lanes = [&](std::uint32_t j) {
+    if (lanes_memo[j] >= 0) return lanes_memo[j];
+    double best = none;
+    for (const auto& a : cuts(cuts, t.links[j].index, ooc::wide_lanes - 1))
+      for (const auto& b : cuts(cuts, t.links[j].index + 1, ooc::wide_lanes - 1)) {
+        if (a.size() + b.size() > ooc::wide_lanes) continue;
+        double sum = 0;
+        for (std::uint32_t x : a) sum += best_lane(x);
+        for (std::uint32_t x : b) sum += best_lane(x);
+        best = std::min(best, sum);
+      }
+    return lanes_memo[j] = best;
+  };
+  best_lane = [&](std::uint32_t j) {
+    double best = leaf_cost(j);
+    if (t.links[j].is_inner())
+      best = std::min(best, ooc::box_area(t.boxes[j]) * ooc::detail::wide_node_cost + best_lanes(j));
+    return best;
+  };
+  // The root's node is visited in either form: one leaf lane, or its children's lanes.
+  return t.links[0].is_inner() ? std::min(leaf_cost(0), best_lanes(0)) : leaf_cost(0);
 }
 
 /// Rays whose wide and binary hits are the same bits, and rays the binary walk hits.
@@ -346,7 +454,7 @@ TEST_CASE("wide: the collapse costs no more than the greedy collapse or random o
       std::uint64_t costlier_others = 0, cheaper_others = 0, greedy_costlier = 0;
       double least = 0, greedy = 0;
       for (std::size_t k = 0; k < h.treelets.size(); ++k) {
-        const double ours = wide_cost(w.treelet(k)), theirs = other_collapse_cost(h.treelet(k), wide_leaf, nullptr);
+        const double ours = wide_cost(w.treelet(k).nodes, w.treelet(k).node_count), theirs = other_collapse_cost(h.treelet(k), wide_leaf, nullptr);
         least += ours;
         greedy += theirs;
         cheaper_others += theirs < ours * (1 - 1e-12) ? 1 : 0;
@@ -362,6 +470,48 @@ TEST_CASE("wide: the collapse costs no more than the greedy collapse or random o
       CHECK(costlier_others > 0);
       MESSAGE(spec, " (wide leaves of ", wide_leaf, "): cost ", least, " against the greedy collapse's ", greedy);
     }
+}
+
+TEST_CASE("wide: the collapse's cost is the least of every collapse, on small random trees") {
+  // Brute force: every set of at most eight lanes under every wide node of random trees of
+  // 1 to 12 leaves (1 to 4 triangles each), wide leaves of 1 to 8; and the form valid:
+  // every triangle in one leaf, leaves over binary leaves or subtrees of at most the
+  // wide leaf size, children after parents, two lanes a node but a lone root.
+  std::mt19937 rng(2017);
+  std::uint64_t trees = 0, wrong_cost = 0, bad_form = 0, root_alone = 0;
+  for (int trial = 0; trial < 3000; ++trial) {
+    const std::uint32_t leaf_triangles = std::vector<std::uint32_t>{1, 2, 3, 4, 8}[rng() % 5];
+    const RandomTree t = random_tree(1 + std::uint32_t(rng() % 12), rng);
+    std::vector<ooc::WideNode> out;
+    ooc::detail::widen_binary_tree(t.boxes.data(), t.links.data(), std::uint32_t(t.links.size()), leaf_triangles, out);
+    ++trees;
+    const double ours = wide_cost(out.data(), std::uint32_t(out.size())), least = least_collapse_cost(t, leaf_triangles);
+    wrong_cost += std::abs(ours - least) > 1e-12 * least ? 1 : 0;
+    std::vector<int> covered(t.triangles, 0);
+    for (std::size_t i = 0; i < out.size(); ++i) {
+      std::uint32_t live = 0;
+      for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+        const std::uint32_t c = out[i].count[l];
+        if (c == ooc::wide_empty_lane) continue;
+        ++live;
+        if (c == 0) {
+          bad_form += out[i].child[l] <= i || out[i].child[l] >= out.size() ? 1 : 0;
+          continue;
+        }
+        bool binary_leaf = false;
+        for (const ooc::NodeLink& link : t.links) binary_leaf = binary_leaf || (!link.is_inner() && link.index == out[i].child[l] && link.count == c);
+        bad_form += !binary_leaf && c > leaf_triangles ? 1 : 0;
+        for (std::uint32_t x = out[i].child[l]; x < out[i].child[l] + c && x < t.triangles; ++x) ++covered[x];
+      }
+      root_alone += i == 0 && live == 1 ? 1 : 0;
+      bad_form += live < 2 && !(i == 0 && live == 1) ? 1 : 0;
+    }
+    for (int c : covered) bad_form += c == 1 ? 0 : 1;
+  }
+  CHECK(wrong_cost == 0);
+  CHECK(bad_form == 0);
+  CHECK(root_alone > 0);  // single-leaf trees and small roots made one leaf
+  MESSAGE(trees, " random trees, ", root_alone, " of them one leaf lane at the root");
 }
 
 TEST_CASE("wide: the corners laid in place from the indexed form, for no triangle, one and two") {

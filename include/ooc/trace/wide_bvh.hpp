@@ -27,12 +27,13 @@
 /// table. A wide node is 256
 /// bytes against a binary node's 32; subtrees of up to three triangles may become one leaf
 /// (`WidenConfig::leaf_triangles`), so the wide form takes fewer bytes than the binary
-/// one: on the 4M shelves (leaf size 1), 161 MB against 293 MB.
+/// one: on the 4M shelves (leaf size 1), 153 MiB against 293 MiB.
 #pragma once
 
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <exception>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -179,7 +180,7 @@ inline constexpr double wide_leaf_group_cost = 1.0;
 /// lanes of its parent: one lane (a leaf, or a wide node whose lanes are its children's
 /// best split of eight), or its two children's best split of the i. Ties keep one lane
 /// (fewer lanes), then the left child's fewest lanes. On the 4M shelves (leaves of up to 3
-/// triangles) it makes 0.74x the greedy collapse's wide nodes, on the bunny 0.64x.
+/// triangles) it makes 0.74x the greedy collapse's wide nodes, on the bunny 0.62x.
 inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uint32_t node_count,
                               std::uint32_t leaf_triangles, std::vector<WideNode>& out) {
   const std::size_t base = out.size();
@@ -190,6 +191,12 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
   std::vector<std::uint32_t> first(node_count), count(node_count);
   std::vector<double> single(node_count), split(std::size_t(node_count) * L);
   std::vector<std::uint8_t> share(std::size_t(node_count) * L), leaf(node_count);
+  // A leaf's cost over inner node j's subtree, infinite where j may not be one leaf.
+  auto leaf_cost = [&](std::uint32_t j) {
+    return leaf_triangles > 1 && count[j] <= leaf_triangles
+               ? box_area(boxes[j]) * wide_leaf_group_cost * double((count[j] + 3) / 4)
+               : std::numeric_limits<double>::infinity();
+  };
   auto cost = [&](std::uint32_t j, std::uint32_t lanes) {  // C(j, lanes)
     return links[j].is_inner() && split[std::size_t(j) * L + lanes - 1] < single[j] ? split[std::size_t(j) * L + lanes - 1]
                                                                                    : single[j];
@@ -214,15 +221,15 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
     k_of[0] = 0;
     for (std::uint32_t i = 2; i <= L; ++i) {
       d[i - 1] = std::numeric_limits<double>::infinity();
+      k_of[i - 1] = 1;  // a valid split even where every cost is NaN (a NaN box)
       for (std::uint32_t k = 1; k < i; ++k) {
         const double c = cost(a, k) + cost(b, i - k);
         if (c < d[i - 1]) d[i - 1] = c, k_of[i - 1] = std::uint8_t(k);
       }
     }
-    const double as_node = area * wide_node_cost + d[L - 1];
-    const bool may_leaf = leaf_triangles > 1 && count[j] <= leaf_triangles;
-    const double as_leaf = may_leaf ? area * wide_leaf_group_cost * double((count[j] + 3) / 4) : std::numeric_limits<double>::infinity();
-    leaf[j] = as_leaf <= as_node ? 1 : 0;
+    const double as_node = area * wide_node_cost + d[L - 1], as_leaf = leaf_cost(j);
+    // (An infinite box makes both infinite: only a subtree that may be a leaf becomes one.)
+    leaf[j] = as_leaf <= as_node && as_leaf < std::numeric_limits<double>::infinity() ? 1 : 0;
     single[j] = leaf[j] ? as_leaf : as_node;
   }
   // The lanes subtree j gives its parent when it has `lanes` of them, in binary order.
@@ -244,13 +251,17 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
     place(place, links[j].index, k);
     place(place, links[j].index + 1, L - k);
   };
+  // Node 0 is visited in either of its forms: the root alone is one leaf lane where its
+  // leaf costs no more than its children's best split.
+  const double root_leaf = links[0].is_inner() ? leaf_cost(0) : 0.0;
+  const bool root_alone = root_leaf <= split[L - 1] && root_leaf < std::numeric_limits<double>::infinity();
   std::vector<std::uint32_t> sources{0};  // binary node whose children start wide node i
   for (std::size_t i = 0; i < sources.size(); ++i) {
     const std::uint32_t b = sources[i];
-    if (links[b].is_inner() && !(i == 0 && leaf[b])) {
+    if (i > 0 || !root_alone) {
       children_of(b);
     } else {
-      used = 1;  // the root alone: a binary leaf or a subtree the cost makes one leaf
+      used = 1;
       lanes[0] = b;
     }
     WideNode n;
@@ -261,7 +272,7 @@ inline void widen_binary_tree(const Aabb* boxes, const NodeLink* links, std::uin
       if (!live) {
         n.child[l] = 0;
         n.count[l] = wide_empty_lane;
-      } else if (!leaf[j]) {
+      } else if (!leaf[j] && !(i == 0 && root_alone)) {
         n.child[l] = std::uint32_t(sources.size());
         n.count[l] = 0;
         sources.push_back(j);
@@ -333,12 +344,21 @@ inline WideHlbvh widen_hlbvh(const Hlbvh& h, const WidenConfig& config = {}) {
   std::vector<std::vector<WideNode>> nodes(h.treelets.size());
   // Treelets widen independently, over the host's threads (each one's nodes are a
   // function of its binary tree alone, so the form is the same for any thread count).
+  // An exception (std::bad_alloc) cannot leave the parallel loop: the first is kept and
+  // thrown after it.
   const std::int64_t treelet_count = std::int64_t(h.treelets.size());
+  std::exception_ptr failure;
 #pragma omp parallel for schedule(dynamic, 1)
   for (std::int64_t k = 0; k < treelet_count; ++k) {
-    const TreeletView v = h.treelet(std::size_t(k));
-    detail::widen_binary_tree(v.boxes, v.links, v.node_count, config.leaf_triangles, nodes[std::size_t(k)]);
+    try {
+      const TreeletView v = h.treelet(std::size_t(k));
+      detail::widen_binary_tree(v.boxes, v.links, v.node_count, config.leaf_triangles, nodes[std::size_t(k)]);
+    } catch (...) {
+#pragma omp critical(ooc_widen_failure)
+      if (!failure) failure = std::current_exception();
+    }
   }
+  if (failure) std::rethrow_exception(failure);
   std::uint64_t words = 0;
   for (std::size_t k = 0; k < h.treelets.size(); ++k) {
     const TreeletSegment& s = h.treelets[k];
