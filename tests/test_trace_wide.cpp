@@ -293,6 +293,33 @@ RandomTree random_tree(std::uint32_t leaves, std::mt19937& rng) {
   return t;
 }
 
+/// Faults of the wide form `out` of `t`: an inner lane not after its node or out of range,
+/// a leaf over more than `leaf_triangles` triangles that is not a binary leaf, a node of
+/// fewer than two lanes but a lone root, a triangle not in exactly one leaf.
+std::uint64_t form_faults(const RandomTree& t, const std::vector<ooc::WideNode>& out, std::uint32_t leaf_triangles) {
+  std::uint64_t faults = 0;
+  std::vector<int> covered(t.triangles, 0);
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    std::uint32_t live = 0;
+    for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
+      const std::uint32_t c = out[i].count[l], child = out[i].child[l];
+      if (c == ooc::wide_empty_lane) continue;
+      ++live;
+      if (c == 0) {
+        faults += child <= i || child >= out.size() ? 1 : 0;
+        continue;
+      }
+      bool binary_leaf = false;
+      for (const ooc::NodeLink& link : t.links) binary_leaf = binary_leaf || (!link.is_inner() && link.index == child && link.count == c);
+      faults += !binary_leaf && c > leaf_triangles ? 1 : 0;
+      for (std::uint32_t x = child; x < child + c && x < t.triangles; ++x) ++covered[x];
+    }
+    faults += live < 2 && !(i == 0 && live == 1) ? 1 : 0;
+  }
+  for (int c : covered) faults += c == 1 ? 0 : 1;
+  return faults;
+}
+
 /// The least cost (as `wide_cost` counts it) of any collapse of `t`, by enumerating every
 /// set of at most eight lanes under each wide node: the independent oracle of the
 /// collapse's dynamic program.
@@ -487,31 +514,35 @@ TEST_CASE("wide: the collapse's cost is the least of every collapse, on small ra
     ++trees;
     const double ours = wide_cost(out.data(), std::uint32_t(out.size())), least = least_collapse_cost(t, leaf_triangles);
     wrong_cost += std::abs(ours - least) > 1e-12 * least ? 1 : 0;
-    std::vector<int> covered(t.triangles, 0);
-    for (std::size_t i = 0; i < out.size(); ++i) {
-      std::uint32_t live = 0;
-      for (std::uint32_t l = 0; l < ooc::wide_lanes; ++l) {
-        const std::uint32_t c = out[i].count[l];
-        if (c == ooc::wide_empty_lane) continue;
-        ++live;
-        if (c == 0) {
-          bad_form += out[i].child[l] <= i || out[i].child[l] >= out.size() ? 1 : 0;
-          continue;
-        }
-        bool binary_leaf = false;
-        for (const ooc::NodeLink& link : t.links) binary_leaf = binary_leaf || (!link.is_inner() && link.index == out[i].child[l] && link.count == c);
-        bad_form += !binary_leaf && c > leaf_triangles ? 1 : 0;
-        for (std::uint32_t x = out[i].child[l]; x < out[i].child[l] + c && x < t.triangles; ++x) ++covered[x];
-      }
-      root_alone += i == 0 && live == 1 ? 1 : 0;
-      bad_form += live < 2 && !(i == 0 && live == 1) ? 1 : 0;
-    }
-    for (int c : covered) bad_form += c == 1 ? 0 : 1;
+    bad_form += form_faults(t, out, leaf_triangles);
+    root_alone += out[0].live_lanes() == 1 ? 1 : 0;
   }
   CHECK(wrong_cost == 0);
   CHECK(bad_form == 0);
   CHECK(root_alone > 0);  // single-leaf trees and small roots made one leaf
   MESSAGE(trees, " random trees, ", root_alone, " of them one leaf lane at the root");
+}
+
+TEST_CASE("wide: boxes with NaN or infinite coordinates still collapse to a valid form") {
+  // The cost is NaN or infinite there; the form must still hold every triangle in one
+  // leaf, leaves no larger than allowed (unless binary leaves), two lanes a node.
+  std::mt19937 rng(5);
+  std::uint64_t bad_form = 0, trees = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    RandomTree t = random_tree(2 + std::uint32_t(rng() % 20), rng);
+    const std::size_t j = rng() % t.boxes.size();
+    const float odd = trial % 2 == 0 ? std::numeric_limits<float>::quiet_NaN() : std::numeric_limits<float>::infinity();
+    t.boxes[j].hi.x = odd;
+    if (trial % 4 == 1) t.boxes[0].hi.y = odd;  // the root's box too
+    for (const std::uint32_t leaf_triangles : {1u, 3u}) {
+      std::vector<ooc::WideNode> out;
+      ooc::detail::widen_binary_tree(t.boxes.data(), t.links.data(), std::uint32_t(t.links.size()), leaf_triangles, out);
+      ++trees;
+      bad_form += form_faults(t, out, leaf_triangles);
+    }
+  }
+  CHECK(trees == 400);
+  CHECK(bad_form == 0);
 }
 
 TEST_CASE("wide: the corners laid in place from the indexed form, for no triangle, one and two") {
