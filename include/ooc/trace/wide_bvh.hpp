@@ -168,9 +168,10 @@ namespace detail {
 inline constexpr double wide_node_cost = 1.0;
 inline constexpr double wide_leaf_group_cost = 1.0;
 
-/// Appends the wide nodes of the BFS-ordered binary tree of `node_count` nodes (`boxes`,
-/// `links`, children adjacent) to `out`: BFS order, node 0 from the root's children, or
-/// the root alone when it is a leaf. Children keep the binary order (lower primitives
+/// Appends the wide nodes of the BFS-ordered binary tree of `node_count` >= 1 nodes
+/// (`boxes`, `links`, children adjacent) to `out`: BFS order, node 0 from the root's
+/// children, or the root alone as one leaf lane when it is a binary leaf or the cost makes
+/// its subtree one leaf. Children keep the binary order (lower primitives
 /// first), so the form is a function of the tree alone. A leaf lane takes its binary
 /// leaf's link (a triangle range, or a treelet in the top tree); with `leaf_triangles` > 1
 /// a subtree of at most that many triangles may become one leaf over its range.
