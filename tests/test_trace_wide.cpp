@@ -7,6 +7,8 @@
 // checked against Embree and brute force in test_trace_traversal.cpp).
 #include <doctest/doctest.h>
 
+#include <omp.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -543,6 +545,26 @@ TEST_CASE("wide: boxes with NaN or infinite coordinates still collapse to a vali
   }
   CHECK(trees == 400);
   CHECK(bad_form == 0);
+}
+
+TEST_CASE("wide: the widening gives the same bits on one thread and on four") {
+  // The treelets widen in parallel; each one's form must depend on its tree alone.
+  const std::string bunny = std::string(OOC_SOURCE_DIR) + "/data/stanford-bunny.obj";
+  const ooc::LoadedScene loaded = ooc::load_scene(bunny);
+  const ooc::Hlbvh h = ooc_test::build_hlbvh(loaded.scene.view(), 2048, 1);
+  const int before = omp_get_max_threads();
+  ooc::WidenConfig widen;
+  widen.corners_in_place = true;
+  omp_set_num_threads(1);
+  const ooc::WideHlbvh one = ooc::widen_hlbvh(h, widen);
+  omp_set_num_threads(4);
+  const ooc::WideHlbvh four = ooc::widen_hlbvh(h, widen);
+  omp_set_num_threads(before);
+  REQUIRE(one.treelets.size() > 4);
+  CHECK(one.segments == four.segments);
+  CHECK(one.top_nodes.size() == four.top_nodes.size());
+  CHECK(std::memcmp(one.top_nodes.data(), four.top_nodes.data(), sizeof(ooc::WideNode) * one.top_nodes.size()) == 0);
+  CHECK(std::memcmp(one.treelets.data(), four.treelets.data(), sizeof(ooc::WideTreeletSegment) * one.treelets.size()) == 0);
 }
 
 TEST_CASE("wide: the corners laid in place from the indexed form, for no triangle, one and two") {
