@@ -153,7 +153,7 @@ if(rc EQUAL 0 OR NOT err MATCHES "needs")
 endif()
 
 # A small render through a tight arena: the image, and the render and check figures.
-run(0 ${MODEL} --arena 4MiB --page 1024 --spp 2 --size 48x32 --check 2000 -o ${WORK_DIR}/bunny.pfm
+run(0 ${MODEL} --arena 3MiB --page 1024 --spp 2 --size 48x32 --check 2000 -o ${WORK_DIR}/bunny.pfm
     --stats ${WORK_DIR}/render.json)
 if(NOT EXISTS ${WORK_DIR}/bunny.pfm)
   message(FATAL_ERROR "no image written")
@@ -179,17 +179,23 @@ endif()
 run(0 ${MODEL} --arena 256MiB --threads 1 --spp 2 --size 48x32 -o ${WORK_DIR}/bunny2.png --stats ${WORK_DIR}/render2.json)
 check_same_image("the arena or thread count" ${WORK_DIR}/render2.json)
 # And with rays that wait at their first missing treelet instead of passing over up to 8.
-run(0 ${MODEL} --arena 4MiB --page 1024 --spp 2 --size 48x32 --defer 0 -o ${WORK_DIR}/bunny3.png
+run(0 ${MODEL} --arena 3MiB --page 1024 --spp 2 --size 48x32 --defer 0 -o ${WORK_DIR}/bunny3.png
     --stats ${WORK_DIR}/render3.json)
 check_same_image("--defer" ${WORK_DIR}/render3.json)
 render_field(${WORK_DIR}/render.json rounds_per_frame rounds)
 render_field(${WORK_DIR}/render3.json rounds_per_frame rounds3)
-message(STATUS "rounds a frame through 4 MiB: ${rounds} passing over up to 8 treelets, ${rounds3} waiting at the first")
+# The comparison means something only where the arena cannot hold every treelet (3 MiB:
+# the 8-wide form of the bunny takes about 2.6 MB).
+render_field(${WORK_DIR}/render.json treelet_requests_per_frame requests)
+if(NOT requests GREATER 0)
+  message(FATAL_ERROR "the tight arena held every treelet: no requests to compare")
+endif()
+message(STATUS "rounds a frame through 3 MiB: ${rounds} passing over up to 8 treelets, ${rounds3} waiting at the first")
 if(NOT rounds3 GREATER rounds)
   message(FATAL_ERROR "passing over missing treelets took no fewer rounds: ${rounds} against ${rounds3}")
 endif()
 # And with the 8-wide form's leaves of single triangles: more bytes, the same image.
-run(0 ${MODEL} --arena 4MiB --page 1024 --spp 2 --size 48x32 --wide-leaf 1 -o ${WORK_DIR}/bunny4.png
+run(0 ${MODEL} --arena 3MiB --page 1024 --spp 2 --size 48x32 --wide-leaf 1 -o ${WORK_DIR}/bunny4.png
     --stats ${WORK_DIR}/render4.json)
 check_same_image("--wide-leaf" ${WORK_DIR}/render4.json)
 render_field(${WORK_DIR}/render.json traced_structure_bytes traced)
@@ -198,14 +204,14 @@ if(NOT traced4 GREATER traced)
   message(FATAL_ERROR "leaves of one triangle took no more bytes: ${traced4} against ${traced}")
 endif()
 # Leaves with their corners in place: auto takes them where every treelet then fits (the
-# 256 MiB render, the same image above), not through 4 MiB; asked for there, they give the
+# 256 MiB render, the same image above), not through 3 MiB; asked for there, they give the
 # same image with more bytes.
 render_field(${WORK_DIR}/render.json leaf_corners corners)
 render_field(${WORK_DIR}/render2.json leaf_corners corners2)
 if(NOT corners STREQUAL "indexed" OR NOT corners2 STREQUAL "in-place")
-  message(FATAL_ERROR "--leaf-corners auto took ${corners} through 4 MiB and ${corners2} through 256 MiB")
+  message(FATAL_ERROR "--leaf-corners auto took ${corners} through 3 MiB and ${corners2} through 256 MiB")
 endif()
-run(0 ${MODEL} --arena 4MiB --page 1024 --spp 2 --size 48x32 --leaf-corners in-place -o ${WORK_DIR}/bunny5.png
+run(0 ${MODEL} --arena 3MiB --page 1024 --spp 2 --size 48x32 --leaf-corners in-place -o ${WORK_DIR}/bunny5.png
     --stats ${WORK_DIR}/render5.json)
 check_same_image("--leaf-corners" ${WORK_DIR}/render5.json)
 render_field(${WORK_DIR}/render5.json traced_structure_bytes traced5)
